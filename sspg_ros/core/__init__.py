@@ -1,0 +1,1 @@
+"""The ROS-free SSPG core: networks, reasoning, losses, replay, learner and checkpoints."""

@@ -1,0 +1,199 @@
+"""Checkpoints: safetensors weights plus JSON metadata; nothing is ever unpickled.
+
+A checkpoint is a directory::
+
+    meta.json              format, format_version, config, spec, N̂ state, env_steps, sha256 of every file
+    policy.safetensors     BT-policy weights and SN vectors ('policy.*'), action memories ('memory.*')
+    learner.safetensors    critics, targets, optimiser states, log α, generator states   (resume only)
+    replay.safetensors     the filled replay buffer in insertion order                    (resume only)
+
+The policy loads from meta.json and policy.safetensors alone. Writes go to a temporary sibling directory that
+is renamed into place, so a reader never sees a half-written checkpoint. Every file's SHA-256 is checked on load,
+and a corrupt, truncated or mismatched file is refused with a CheckpointError naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+import shutil
+import tempfile
+import time
+from typing import Any
+
+from safetensors import SafetensorError
+from safetensors.torch import load as st_load, save_file
+import torch
+from torch import Tensor
+
+from sspg_ros.config import Config, config_from_dict, ConfigError
+from sspg_ros.core.actor import Actor
+from sspg_ros.core.networks import BTPolicy
+from sspg_ros.core.types import EnvSpec
+
+FORMAT = 'sspg_ros.checkpoint'
+FORMAT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used; the message names the file and the field."""
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, 'rb') as f:
+        for block in iter(lambda: f.read(1 << 20), b''):
+            h.update(block)
+    return h.hexdigest()
+
+
+def policy_tensors(actor: Actor) -> dict[str, Tensor]:
+    """Policy weights and memories as a flat tensor dict."""
+    t = {f'policy.{k}': v for k, v in actor.policy.state_dict().items()}
+    t.update({f'memory.{k}': v for k, v in actor.memory.items()})
+    return t
+
+
+def save_checkpoint(path: str | Path, actor: Actor, meta_extra: dict[str, Any] | None = None,
+                    learner: dict[str, Tensor] | None = None,
+                    replay: dict[str, Tensor] | None = None) -> Path:
+    """Write a checkpoint directory atomically and return its path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f'.{path.name}.', dir=path.parent))
+    try:
+        files = {'policy.safetensors': policy_tensors(actor)}
+        if learner is not None:
+            files['learner.safetensors'] = learner
+        if replay is not None:
+            files['replay.safetensors'] = replay
+        digests = {}
+        for name, tensors in files.items():
+            save_file({k: v.detach().contiguous() for k, v in tensors.items()}, str(tmp / name))
+            digests[name] = _sha256(tmp / name)
+        meta = {
+            'format': FORMAT, 'format_version': FORMAT_VERSION, 'created_unix': time.time(),
+            'config': actor.cfg.to_dict(), 'spec': actor.spec.to_dict(),
+            'steps': actor.steps.state(), 'actor_rng': actor.rng.bit_generator.state,
+            'policy_stale': actor.policy.body.stale,
+            'files': {k: {'sha256': v} for k, v in digests.items()},
+        }
+        meta.update(meta_extra or {})
+        (tmp / 'meta.json').write_text(json.dumps(meta, indent=1, sort_keys=True))
+        for f in tmp.iterdir():
+            with open(f, 'rb') as fh:
+                os.fsync(fh.fileno())
+        old = path.with_name(f'.{path.name}.old')
+        if path.exists():
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(path, old)
+        os.replace(tmp, path)
+        shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return path
+
+
+def read_meta(path: str | Path) -> dict[str, Any]:
+    """Read and validate meta.json (format, version, config, spec)."""
+    path = Path(path)
+    mfile = path / 'meta.json'
+    if not path.is_dir():
+        raise CheckpointError(f'checkpoint {path}: not a directory (expected meta.json + *.safetensors)')
+    try:
+        meta = json.loads(mfile.read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f'{mfile}: missing') from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CheckpointError(f'{mfile}: not valid JSON ({e})') from None
+    if not isinstance(meta, dict) or meta.get('format') != FORMAT:
+        raise CheckpointError(f'{mfile}: field "format" is {meta.get("format") if isinstance(meta, dict) else meta!r}, '
+                              f'expected {FORMAT!r}')
+    if meta.get('format_version') != FORMAT_VERSION:
+        raise CheckpointError(f'{mfile}: field "format_version" is {meta.get("format_version")!r}, '
+                              f'this sspg_ros reads {FORMAT_VERSION}')
+    for field in ('config', 'spec', 'steps', 'files', 'actor_rng'):
+        if field not in meta:
+            raise CheckpointError(f'{mfile}: field {field!r} is missing')
+    try:
+        meta['_config'] = config_from_dict(meta['config'])
+    except (ConfigError, TypeError) as e:
+        raise CheckpointError(f'{mfile}: field "config": {e}') from None
+    try:
+        meta['_spec'] = EnvSpec.from_dict(meta['spec'])
+        meta['_spec'].validate()
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f'{mfile}: field "spec": {e}') from None
+    return meta
+
+
+def read_tensors(path: Path, name: str, meta: dict[str, Any]) -> dict[str, Tensor]:
+    """Load one safetensors file after checking its SHA-256 against meta.json."""
+    f = path / name
+    entry = meta['files'].get(name)
+    if entry is None:
+        raise CheckpointError(f'{path / "meta.json"}: field "files.{name}" is missing')
+    if not f.exists():
+        raise CheckpointError(f'{f}: missing')
+    if _sha256(f) != entry.get('sha256'):
+        raise CheckpointError(f'{f}: SHA-256 differs from meta.json field "files.{name}.sha256" '
+                              '(corrupt, truncated or from another checkpoint)')
+    try:
+        return st_load(f.read_bytes())
+    except (SafetensorError, ValueError, OSError) as e:
+        raise CheckpointError(f'{f}: not a readable safetensors file ({e})') from None
+
+
+def check_keys(f: Path, got: dict[str, Tensor], want: dict[str, Tensor]) -> None:
+    """Refuse missing, unexpected or mis-shaped tensors by name."""
+    missing, extra = sorted(set(want) - set(got)), sorted(set(got) - set(want))
+    if missing:
+        raise CheckpointError(f'{f}: tensor(s) missing: {missing[:5]}')
+    if extra:
+        raise CheckpointError(f'{f}: unexpected tensor(s): {extra[:5]}')
+    for k, v in want.items():
+        if tuple(got[k].shape) != tuple(v.shape) or got[k].dtype != v.dtype:
+            raise CheckpointError(f'{f}: tensor {k!r} has shape {tuple(got[k].shape)} {got[k].dtype}, '
+                                  f'expected {tuple(v.shape)} {v.dtype}')
+        if got[k].is_floating_point() and not torch.isfinite(got[k]).all():
+            raise CheckpointError(f'{f}: tensor {k!r} holds non-finite values')
+
+
+def restore_actor(actor: Actor, path: Path, meta: dict[str, Any]) -> None:
+    """Load policy weights, memories, N̂ and the chain-choice generator into an existing Actor."""
+    tensors = read_tensors(path, 'policy.safetensors', meta)
+    check_keys(path / 'policy.safetensors', tensors, policy_tensors(actor))
+    actor.policy.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith('policy.')})
+    for mode in actor.memory:
+        actor.memory[mode] = tensors[f'memory.{mode}'].clone()
+    actor.steps.load(meta['steps'])
+    actor.rng.bit_generator.state = meta['actor_rng']
+    actor.policy.body.stale = bool(meta.get('policy_stale', True))
+
+
+def load_actor(path: str | Path, expect: EnvSpec | None = None,
+               cfg_override: Config | None = None) -> tuple[Actor, dict[str, Any]]:
+    """Load an acting policy without its critics (policy node, evaluation).
+
+    ``expect`` refuses a checkpoint for another task or other sizes; ``cfg_override`` replaces the stored
+    config's reasoning settings when deploying with another budget.
+    """
+    path = Path(path)
+    meta = read_meta(path)
+    cfg: Config = meta['_config'] if cfg_override is None else cfg_override
+    spec: EnvSpec = meta['_spec']
+    if expect is not None:
+        for field in ('obs_dim', 'action_low', 'action_high'):
+            if getattr(expect, field) != getattr(spec, field):
+                raise CheckpointError(
+                    f'{path / "meta.json"}: field "spec.{field}" is {getattr(spec, field)}, but the task '
+                    f'{expect.task} has {getattr(expect, field)} (checkpoint trained on {spec.task})')
+    gen = torch.Generator().manual_seed(cfg.train.seed)
+    policy = BTPolicy(spec.obs_dim, spec.action_scale, cfg.network, gen,
+                      belief_input=cfg.agent.algo == 'sspg')
+    actor = Actor(cfg, spec, policy, torch.Generator().manual_seed(cfg.train.seed + 1), gen)
+    restore_actor(actor, path, meta)
+    return actor, meta

@@ -1,0 +1,180 @@
+"""Networks: a vectorised 'modern' residual MLP, the BT-policy and the critic ensemble (spec §2, §3).
+
+Every dense layer is stored as an ensemble member stack ``W: [K, in, out]``, ``b: [K, 1, out]``; the BT-policy is
+the K = 1 case and runs as plain 2-D matrix products. Spectral normalisation follows the official code (spec §2.2):
+one power-iteration step with a persistent vector u, then the stored kernel itself is divided by σ_max, so no
+gradient flows through σ. The code projects on every layer call; here a network is projected once before each use
+that follows a change of its weights (``ensure_projected``), because re-projecting an already projected kernel
+with a converged u is the identity up to power-iteration error, and projecting between the live and frozen passes
+of one actor chain would break autograd (spec §11, "Frozen copy").
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+from torch import nn, Tensor
+import torch.nn.functional as F
+
+from sspg_ros.config import NetworkConfig
+
+SQRT2 = math.sqrt(2.0)
+
+
+def _dense(x: Tensor, w: Tensor, b: Tensor) -> Tensor:
+    """Apply K stacked dense layers: [B, in] or [K, B, in] -> [B, out] (K = 1) or [K, B, out]."""
+    if w.shape[0] == 1 and x.dim() == 2:
+        return torch.addmm(b[0], x, w[0])
+    if x.dim() == 2:
+        x = x.unsqueeze(0).expand(w.shape[0], -1, -1)
+    return torch.baddbmm(b, x, w)
+
+
+class MLPEnsemble(nn.Module):
+    """K independent MLPs evaluated as one batched computation.
+
+    arch 'modern' (spec §2.2): Dense-ReLU, ``num_blocks`` residual blocks x + SN(ReLU(SN(LN(x)))), Dense.
+    arch 'mlp': ``num_blocks`` Dense-ReLU hidden layers, Dense. Orthogonal init (gain √2, last layer 0.01·√2),
+    zero biases, each member orthogonalised separately (spec §3.1 allows either).
+    """
+
+    def __init__(self, in_dim: int, out_dim: int, members: int, cfg: NetworkConfig,
+                 generator: torch.Generator) -> None:
+        super().__init__()
+        self.members, self.arch, self.eps = members, cfg.arch, cfg.layer_norm_eps
+        h = cfg.hidden_dim
+        shapes: list[tuple[int, int, float]] = [(in_dim, h, SQRT2)]
+        if cfg.arch == 'modern':
+            shapes += [(h, h, SQRT2), (h, h, SQRT2)] * cfg.num_blocks
+        else:
+            shapes += [(h, h, SQRT2)] * (cfg.num_blocks - 1)
+        shapes.append((h, out_dim, 0.01 * SQRT2))
+        self.weight = nn.ParameterList()
+        self.bias = nn.ParameterList()
+        for fan_in, fan_out, gain in shapes:
+            w = torch.empty(members, fan_in, fan_out)
+            for k in range(members):
+                _orthogonal_(w[k], gain, generator)
+            self.weight.append(nn.Parameter(w))
+            self.bias.append(nn.Parameter(torch.zeros(members, 1, fan_out)))
+        self.ln_gamma = nn.ParameterList()
+        self.ln_beta = nn.ParameterList()
+        self.sn_index: list[int] = []
+        if cfg.arch == 'modern':
+            for i in range(cfg.num_blocks):
+                self.ln_gamma.append(nn.Parameter(torch.ones(members, 1, h)))
+                self.ln_beta.append(nn.Parameter(torch.zeros(members, 1, h)))
+                self.sn_index += [1 + 2 * i, 2 + 2 * i]
+        for j, i in enumerate(self.sn_index):
+            u = torch.randn(members, 1, shapes[i][1], generator=generator)
+            self.register_buffer(f'sn_u{j}', u)
+        self.stale = bool(self.sn_index)
+
+    def params(self, detached: bool = False) -> tuple[list[Tensor], list[Tensor], list[Tensor], list[Tensor]]:
+        """Return (weights, biases, ln_gamma, ln_beta), optionally detached (the frozen copy, spec §2.4)."""
+        groups = (list(self.weight), list(self.bias), list(self.ln_gamma), list(self.ln_beta))
+        if detached:
+            return tuple([p.detach() for p in g] for g in groups)  # type: ignore[return-value]
+        return groups
+
+    def forward(self, x: Tensor, detached: bool = False) -> Tensor:
+        """Evaluate all members; ``detached`` uses the frozen copy (gradients reach inputs only)."""
+        ws, bs, gs, betas = self.params(detached)
+        h = F.relu(_dense(x, ws[0], bs[0]))
+        if self.arch == 'modern':
+            for i in range(len(gs)):
+                z = F.layer_norm(h, h.shape[-1:], eps=self.eps)
+                z = z * (gs[i][0] if h.dim() == 2 else gs[i]) + (betas[i][0] if h.dim() == 2 else betas[i])
+                z = F.relu(_dense(z, ws[1 + 2 * i], bs[1 + 2 * i]))
+                h = h + _dense(z, ws[2 + 2 * i], bs[2 + 2 * i])  # identity skip, no ReLU after the add
+        else:
+            for i in range(1, len(ws) - 1):
+                h = F.relu(_dense(h, ws[i], bs[i]))
+        return _dense(h, ws[-1], bs[-1])
+
+    @torch.no_grad()
+    def project_(self) -> None:
+        """One power iteration per spectrally normalised kernel, then W ← W / σ_max in place (spec §2.2)."""
+        for j, i in enumerate(self.sn_index):
+            w = self.weight[i]
+            u = getattr(self, f'sn_u{j}')                                   # [K, 1, out]
+            v = F.normalize(torch.bmm(u, w.transpose(1, 2)), dim=-1, eps=1e-12)  # [K, 1, in]
+            u_new = F.normalize(torch.bmm(v, w), dim=-1, eps=1e-12)         # [K, 1, out]
+            sigma = torch.bmm(torch.bmm(v, w), u_new.transpose(1, 2))       # [K, 1, 1]
+            u.copy_(u_new)
+            w.div_(sigma)
+        self.stale = False
+
+    def ensure_projected(self) -> None:
+        """Project if the weights changed since the last projection."""
+        if self.stale:
+            self.project_()
+
+
+def _orthogonal_(w: Tensor, gain: float, generator: torch.Generator) -> None:
+    """Orthogonal init of one [in, out] matrix with a seeded generator."""
+    rows, cols = w.shape
+    a = torch.randn(max(rows, cols), min(rows, cols), generator=generator)
+    q, r = torch.linalg.qr(a)
+    q = q * torch.sign(torch.diagonal(r)).unsqueeze(0)
+    if rows < cols:
+        q = q.T
+    with torch.no_grad():
+        w.copy_(gain * q[:rows, :cols])
+
+
+class BTPolicy(nn.Module):
+    """Belief-transition policy g_θ(s, b) → (μ, log σ) of a tanh-Gaussian over the next belief (spec §2).
+
+    Input is concat(s, b) with b in env units (raw observation, no normalisation). With ``belief_input`` False
+    the network sees s only: the SAC policy π(a|s) on the same plumbing (spec §7).
+    """
+
+    def __init__(self, obs_dim: int, action_scale: Sequence[float], cfg: NetworkConfig,
+                 generator: torch.Generator, belief_input: bool = True) -> None:
+        super().__init__()
+        self.obs_dim, self.action_dim = obs_dim, len(action_scale)
+        self.belief_input = belief_input
+        self.register_buffer('action_scale', torch.tensor(list(action_scale), dtype=torch.float32))
+        in_dim = obs_dim + (self.action_dim if belief_input else 0)
+        self.body = MLPEnsemble(in_dim, 2 * self.action_dim, 1, cfg, generator)
+
+    def forward(self, x: Tensor, detached: bool = False) -> tuple[Tensor, Tensor]:
+        """Map [..., in_dim] inputs (concat(s, b) or s) to pre-tanh mean and log-std, each [..., d]."""
+        lead = x.shape[:-1]
+        out = self.body(x.reshape(-1, x.shape[-1]), detached)
+        mu, raw = out.reshape(*lead, -1).chunk(2, dim=-1)
+        return mu, log_std_from_raw(raw)
+
+    def inputs(self, s: Tensor, b: Tensor) -> Tensor:
+        """Concatenate state and belief as the network expects them."""
+        return torch.cat([s, b], dim=-1) if self.belief_input else s
+
+
+LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
+
+
+def log_std_from_raw(raw: Tensor) -> Tensor:
+    """log σ = LOG_MIN + (tanh(r) + 1)/2 · (LOG_MAX − LOG_MIN) (spec §2.3)."""
+    return LOG_STD_MIN + 0.5 * (torch.tanh(raw) + 1.0) * (LOG_STD_MAX - LOG_STD_MIN)
+
+
+class CriticEnsemble(nn.Module):
+    """K critics Q_k(s, a) as one vectorised 'modern' MLP (spec §3.1); returns [..., K]."""
+
+    def __init__(self, obs_dim: int, action_dim: int, members: int, cfg: NetworkConfig,
+                 generator: torch.Generator) -> None:
+        super().__init__()
+        self.members = members
+        self.body = MLPEnsemble(obs_dim + action_dim, 1, members, cfg, generator)
+
+    def forward(self, s: Tensor, a: Tensor, detached: bool = False) -> Tensor:
+        """Evaluate every member at (s, a); leading batch dims are flattened and restored."""
+        x = torch.cat([s, a], dim=-1)
+        lead = x.shape[:-1]
+        q = self.body(x.reshape(-1, x.shape[-1]), detached)   # [K, B, 1] or [B, 1] when K = 1
+        q = q.squeeze(-1)
+        q = q.unsqueeze(-1) if self.members == 1 else q.transpose(0, 1)
+        return q.reshape(*lead, self.members)

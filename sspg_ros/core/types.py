@@ -1,0 +1,60 @@
+"""Typed contracts shared across modules."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Any
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """What the agent needs to know about a task: sizes and bounds."""
+
+    task: str
+    obs_dim: int
+    action_low: tuple[float, ...]
+    action_high: tuple[float, ...]
+
+    @property
+    def action_dim(self) -> int:
+        """Return d, the action dimension."""
+        return len(self.action_high)
+
+    @property
+    def action_scale(self) -> tuple[float, ...]:
+        """Return c per dimension; actions live in [−c, c] (spec §0.4)."""
+        return self.action_high
+
+    def validate(self) -> None:
+        """Refuse bounds SSPG cannot represent, naming the task and the values."""
+        if self.obs_dim < 1 or self.action_dim < 1:
+            raise ValueError(f'task {self.task}: obs_dim={self.obs_dim}, action_dim={self.action_dim} '
+                             'must both be >= 1')
+        if len(self.action_low) != len(self.action_high):
+            raise ValueError(f'task {self.task}: action bounds have different lengths')
+        for j, (lo, hi) in enumerate(zip(self.action_low, self.action_high)):
+            if not (math.isfinite(lo) and math.isfinite(hi) and hi > 0 and abs(lo + hi) <= 1e-6 * hi):
+                raise ValueError(
+                    f'task {self.task}: action bound {j} is [{lo}, {hi}]; SSPG needs finite symmetric '
+                    'bounds [-c, c] (beliefs are c·tanh(u), spec §2.3)')
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe form."""
+        return {'task': self.task, 'obs_dim': self.obs_dim,
+                'action_low': list(self.action_low), 'action_high': list(self.action_high)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> 'EnvSpec':
+        """Inverse of ``to_dict``."""
+        return cls(str(d['task']), int(d['obs_dim']),
+                   tuple(float(x) for x in d['action_low']), tuple(float(x) for x in d['action_high']))
+
+
+@dataclass(frozen=True)
+class ActInfo:
+    """Statistics of one acting decision."""
+
+    steps: int          # reasoning steps k
+    psrf: float         # PSRF at exit (NaN if never evaluated)
+    stop: str           # why reasoning stopped: converged | max_steps | deadline | fixed

@@ -1,0 +1,63 @@
+"""The environment interface every task implements, and its errors."""
+
+from __future__ import annotations
+
+import abc
+from typing import Any
+
+import numpy as np
+
+from sspg_ros.core.types import EnvSpec
+
+
+class EnvError(RuntimeError):
+    """An environment produced something unusable (NaN observation or reward, wrong shape)."""
+
+
+class UnknownTaskError(ValueError):
+    """A task id that no backend knows."""
+
+
+class Env(abc.ABC):
+    """A single continuous-control task with symmetric action bounds."""
+
+    spec: EnvSpec
+    control_period: float = 0.0
+    """Seconds of simulated time per step (for real-time stepping); 0 if not meaningful."""
+
+    @abc.abstractmethod
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Start an episode; a seed re-seeds the task's generator."""
+
+    @abc.abstractmethod
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
+        """Apply an action in env units: (next_obs, reward, terminated, truncated)."""
+
+    @abc.abstractmethod
+    def rng_state(self) -> Any:
+        """JSON-safe state of the task's generator (for resumable runs)."""
+
+    @abc.abstractmethod
+    def set_rng_state(self, state: Any) -> None:
+        """Restore ``rng_state()``."""
+
+    def render(self) -> np.ndarray:
+        """Return an RGB frame [H, W, 3] (needs MUJOCO_GL=egl headless)."""
+        raise NotImplementedError(f'{self.spec.task} does not render')
+
+    def close(self) -> None:
+        """Release simulator resources."""
+
+    def checked(self, obs: np.ndarray, reward: float, where: str) -> tuple[np.ndarray, float]:
+        """Refuse a non-finite or mis-shaped observation or reward, naming task, field and value."""
+        obs = np.asarray(obs, dtype=np.float64).reshape(-1)
+        if obs.shape[0] != self.spec.obs_dim:
+            raise EnvError(f'{self.spec.task} {where}: observation has {obs.shape[0]} values, '
+                           f'expected {self.spec.obs_dim}')
+        if not np.isfinite(obs).all():
+            bad = np.flatnonzero(~np.isfinite(obs))
+            raise EnvError(f'{self.spec.task} {where}: observation[{int(bad[0])}] = {obs[bad[0]]} '
+                           '(non-finite)')
+        if not np.isfinite(reward):
+            raise EnvError(f'{self.spec.task} {where}: reward = {reward} (non-finite)')
+        return obs, float(reward)

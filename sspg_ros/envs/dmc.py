@@ -1,0 +1,68 @@
+"""dm_control suite tasks with state observations, flattened in the suite's key order."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from sspg_ros.core.types import EnvSpec
+from sspg_ros.envs.base import Env, UnknownTaskError
+
+
+class DMCEnv(Env):
+    """``dmc:<domain>-<task>``; a step that ends with discount 0 is a termination, else a truncation."""
+
+    def __init__(self, task: str, max_episode_steps: int = 1000, seed: int | None = None) -> None:
+        from dm_control import suite
+        name = task[len('dmc:'):]
+        domain, _, task_name = name.partition('-')
+        if (domain, task_name.replace('-', '_')) not in suite.ALL_TASKS:
+            examples = ', '.join(f'dmc:{d}-{t}' for d, t in list(suite.BENCHMARKING)[:5])
+            raise UnknownTaskError(f'unknown dm_control task {task!r}; examples: {examples}')
+        self.env = suite.load(domain, task_name.replace('-', '_'), task_kwargs={'random': seed})
+        self.max_episode_steps = max_episode_steps
+        obs_dim = sum(int(np.prod(v.shape)) for v in self.env.observation_spec().values())
+        a = self.env.action_spec()
+        self.spec = EnvSpec(task, obs_dim, tuple(float(x) for x in a.minimum),
+                            tuple(float(x) for x in a.maximum))
+        self.spec.validate()
+        self.control_period = float(self.env.control_timestep())
+        self._t = 0
+
+    def _flat(self, ts: Any) -> np.ndarray:
+        return np.concatenate([np.asarray(v, dtype=np.float64).reshape(-1) for v in ts.observation.values()])
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Start an episode; a seed re-seeds the task's RandomState."""
+        if seed is not None:
+            self.env.task.random.seed(seed)
+        self._t = 0
+        return self.checked(self._flat(self.env.reset()), 0.0, 'reset')[0]
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
+        """Step once; dm_control's own time limit (or ours) is a truncation."""
+        ts = self.env.step(np.asarray(action, dtype=np.float64))
+        self._t += 1
+        obs, reward = self.checked(self._flat(ts), float(ts.reward or 0.0), f'step {self._t}')
+        terminated = bool(ts.last() and ts.discount == 0.0)
+        truncated = bool((ts.last() and not terminated) or self._t >= self.max_episode_steps)
+        return obs, reward, terminated, truncated
+
+    def rng_state(self) -> Any:
+        """State of the task's RandomState as JSON-safe lists."""
+        name, keys, pos, has_gauss, cached = self.env.task.random.get_state()
+        return [name, keys.tolist(), int(pos), int(has_gauss), float(cached)]
+
+    def set_rng_state(self, state: Any) -> None:
+        """Restore ``rng_state()``."""
+        name, keys, pos, has_gauss, cached = state
+        self.env.task.random.set_state((name, np.asarray(keys, dtype=np.uint32), pos, has_gauss, cached))
+
+    def render(self) -> np.ndarray:
+        """RGB frame of camera 0."""
+        return self.env.physics.render(height=240, width=320, camera_id=0)
+
+    def close(self) -> None:
+        """Close the environment."""
+        self.env.close()

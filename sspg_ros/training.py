@@ -1,0 +1,224 @@
+"""The training loop without ROS: collect, update, evaluate, log, checkpoint, resume (spec §6.1, §6.2).
+
+A run directory holds ``metrics.csv``, TensorBoard scalars under ``tb/``, ``learning_curve.png`` and the
+resumable checkpoint ``checkpoint/``. Resumable checkpoints are written at episode ends (before the next reset),
+so a resumed run replays exactly what an uninterrupted run would have done.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+from pathlib import Path
+import time
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from sspg_ros.config import Config
+from sspg_ros.core.agent import Agent, as_numpy_metrics
+from sspg_ros.core.checkpoint import (CheckpointError, read_meta, read_tensors, restore_actor,
+                                      save_checkpoint)
+from sspg_ros.core.replay import ReplayBuffer
+from sspg_ros.envs import Env, make_env
+
+COLUMNS = ['env_steps', 'eval_return', 'eval_return_std', 'eval_length', 'train_return', 'episodes',
+           'updates', 'mean_steps', 'alpha', 'critic_loss', 'actor_loss', 'wall_s']
+
+
+@dataclasses.dataclass
+class LoopState:
+    """Counters of the training loop that a checkpoint must restore."""
+
+    env_steps: int = 0
+    episodes: int = 0
+    episode_return: float = 0.0
+    episode_length: int = 0
+    last_train_return: float = math.nan
+    wall_s: float = 0.0
+    next_checkpoint: int = 0
+
+
+def evaluate(agent: Agent, env: Env, episodes: int) -> tuple[float, float, float]:
+    """Run evaluation episodes with the eval memory (N̂ untouched, spec §4.6): mean, std return, mean length."""
+    returns, lengths = [], []
+    for _ in range(episodes):
+        obs, done, ret, n = env.reset(), False, 0.0, 0
+        while not done:
+            action, _ = agent.actor.act(obs, 'eval')
+            obs, r, term, trunc = env.step(action)
+            ret, n, done = ret + r, n + 1, term or trunc
+        returns.append(ret)
+        lengths.append(n)
+    return float(np.mean(returns)), float(np.std(returns)), float(np.mean(lengths))
+
+
+class Trainer:
+    """Owns the env, agent, replay and logs of one run directory."""
+
+    def __init__(self, cfg: Config, out: str | Path, resume: bool = True,
+                 log: Callable[[str], None] = print) -> None:
+        self.cfg, self.out, self.log = cfg, Path(out), log
+        t = cfg.train
+        if t.torch_threads > 0:
+            torch.set_num_threads(t.torch_threads)
+        self.env = make_env(t.env, t.max_episode_steps)
+        self.eval_env = make_env(t.env, t.max_episode_steps)
+        self.agent = Agent(cfg, self.env.spec)
+        self.replay = ReplayBuffer(t.replay_size, self.env.spec.obs_dim, self.env.spec.action_dim)
+        self.rng = np.random.default_rng(t.seed + 3)
+        self.state = LoopState(next_checkpoint=t.checkpoint_every)
+        self.rows: list[dict[str, Any]] = []
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.ckpt = self.out / 'checkpoint'
+        self.obs = None
+        if resume and (self.ckpt / 'meta.json').exists():
+            self._resume()
+        else:
+            self.obs = self.env.reset(seed=t.seed)
+            self.eval_env.reset(seed=t.seed + 100)
+        from torch.utils.tensorboard import SummaryWriter
+        self.tb = SummaryWriter(str(self.out / 'tb'), purge_step=self.state.env_steps or None)
+        self._last_metrics: dict[str, float] = {}
+
+    # ----- resume -----
+
+    def _resume(self) -> None:
+        meta = read_meta(self.ckpt)
+        stored: Config = meta['_config']
+        if stored.to_dict() != self.cfg.to_dict():
+            diff = [f'{s}.{k}' for s, sec in self.cfg.to_dict().items() for k, v in sec.items()
+                    if stored.to_dict()[s][k] != v and not (s == 'train' and k == 'total_steps')]
+            if diff:
+                raise CheckpointError(f'{self.ckpt / "meta.json"}: field "config" differs from this run in '
+                                      f'{diff}; use another --out or the same settings')
+        restore_actor(self.agent.actor, self.ckpt, meta)
+        self.agent.load_state(read_tensors(self.ckpt, 'learner.safetensors', meta), meta['learner'])
+        self.replay.load_tensors(read_tensors(self.ckpt, 'replay.safetensors', meta))
+        loop = meta['loop']
+        self.state = LoopState(**loop['state'])
+        self.rng.bit_generator.state = loop['rng']
+        self.env.set_rng_state(loop['env_rng'])
+        self.eval_env.set_rng_state(loop['eval_env_rng'])
+        self.obs = self.env.reset()
+        self.rows = [r for r in self._read_rows() if int(r['env_steps']) <= self.state.env_steps]
+        self._write_rows()
+        self.log(f'resumed {self.ckpt} at env step {self.state.env_steps}')
+
+    def _read_rows(self) -> list[dict[str, Any]]:
+        f = self.out / 'metrics.csv'
+        if not f.exists():
+            return []
+        with open(f, newline='') as fh:
+            return list(csv.DictReader(fh))
+
+    def _write_rows(self) -> None:
+        with open(self.out / 'metrics.csv', 'w', newline='') as fh:
+            w = csv.DictWriter(fh, fieldnames=COLUMNS)
+            w.writeheader()
+            w.writerows(self.rows)
+
+    def save(self) -> Path:
+        """Write the resumable checkpoint (call at an episode end, before the next reset)."""
+        loop = {'state': dataclasses.asdict(self.state), 'rng': self.rng.bit_generator.state,
+                'env_rng': self.env.rng_state(), 'eval_env_rng': self.eval_env.rng_state()}
+        return save_checkpoint(self.ckpt, self.agent.actor,
+                               {'env_steps': self.state.env_steps, 'loop': loop,
+                                'learner': self.agent.state_meta()},
+                               learner=self.agent.state_tensors(), replay=self.replay.state_tensors())
+
+    # ----- the loop -----
+
+    def run(self, progress: bool = True) -> list[dict[str, Any]]:
+        """Train until train.total_steps env steps or train.stop_at_return; return the metric rows."""
+        t, st = self.cfg.train, self.state
+        actor, agent, spec = self.agent.actor, self.agent, self.env.spec
+        delay = t.actor_delay or max(1, t.updates_per_step)
+        from tqdm import tqdm
+        bar = tqdm(total=t.total_steps, initial=st.env_steps, disable=not progress, unit='step',
+                   dynamic_ncols=True)
+        start, wall0 = time.perf_counter(), st.wall_s
+        stop = False
+        while st.env_steps < t.total_steps and not stop:
+            if st.env_steps < t.random_steps:
+                action = actor.random_action(self.rng)
+            else:
+                action, _ = actor.act(self.obs, 'explore')
+            next_obs, reward, term, trunc = self.env.step(action)
+            self.replay.add(self.obs, action, reward, next_obs, term, trunc)
+            self.obs = next_obs
+            st.env_steps += 1
+            st.episode_return += reward
+            st.episode_length += 1
+            if st.env_steps >= t.learning_starts and len(self.replay) >= 1:
+                for _ in range(t.updates_per_step):
+                    batch = self.replay.sample(self.cfg.agent.batch_size, self.rng)
+                    metrics = agent.update(batch, (agent.num_updates + 1) % delay == 0)
+                if t.updates_per_step:
+                    self._last_metrics.update(as_numpy_metrics(metrics))
+            bar.update(1)
+            if st.env_steps % t.eval_every == 0:
+                st.wall_s = wall0 + time.perf_counter() - start
+                stop = self._evaluate(bar)
+            if term or trunc:
+                st.episodes += 1
+                st.last_train_return = st.episode_return
+                self.tb.add_scalar('charts/train_return', st.episode_return, st.env_steps)
+                st.episode_return, st.episode_length = 0.0, 0
+                if st.env_steps >= st.next_checkpoint:
+                    st.next_checkpoint = st.env_steps + t.checkpoint_every
+                    st.wall_s = wall0 + time.perf_counter() - start
+                    self.save()
+                self.obs = self.env.reset()
+            if not math.isfinite(reward):
+                raise RuntimeError(f'non-finite reward {reward} at env step {st.env_steps}')
+        bar.close()
+        st.wall_s = wall0 + time.perf_counter() - start
+        self.save()
+        self.plot()
+        self.tb.close()
+        return self.rows
+
+    def _evaluate(self, bar: Any) -> bool:
+        t, st, agent = self.cfg.train, self.state, self.agent
+        ret, std, length = evaluate(agent, self.eval_env, t.eval_episodes) if t.eval_episodes else \
+            (math.nan, math.nan, math.nan)
+        m = self._last_metrics
+        row = {'env_steps': st.env_steps, 'eval_return': ret, 'eval_return_std': std, 'eval_length': length,
+               'train_return': st.last_train_return, 'episodes': st.episodes, 'updates': agent.num_updates,
+               'mean_steps': agent.actor.steps.mean, 'alpha': float(agent.alpha),
+               'critic_loss': m.get('critic_loss', math.nan), 'actor_loss': m.get('actor_loss', math.nan),
+               'wall_s': round(st.wall_s, 2)}
+        self.rows.append(row)
+        self._write_rows()
+        for k, v in row.items():
+            if k != 'env_steps' and isinstance(v, float) and math.isfinite(v):
+                group = 'losses' if 'loss' in k else 'charts'
+                self.tb.add_scalar(f'{group}/{k}', v, st.env_steps)
+        bar.set_postfix(eval=f'{ret:.1f}', N=f'{agent.actor.steps.mean:.2f}', refresh=False)
+        return t.stop_at_return is not None and ret >= t.stop_at_return
+
+    def plot(self) -> Path | None:
+        """Write learning_curve.png from the metric rows."""
+        if not self.rows:
+            return None
+        import matplotlib
+        matplotlib.use('Agg')
+        import matplotlib.pyplot as plt
+        x = np.array([float(r['env_steps']) for r in self.rows])
+        y = np.array([float(r['eval_return']) for r in self.rows])
+        s = np.array([float(r['eval_return_std']) for r in self.rows])
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.plot(x, y, label=f'{self.cfg.agent.algo} seed {self.cfg.train.seed}')
+        ax.fill_between(x, y - s, y + s, alpha=0.2)
+        ax.set_xlabel('env steps')
+        ax.set_ylabel('evaluation return')
+        ax.set_title(self.cfg.train.env)
+        ax.legend()
+        fig.tight_layout()
+        f = self.out / 'learning_curve.png'
+        fig.savefig(f, dpi=100)
+        plt.close(fig)
+        return f
