@@ -125,6 +125,8 @@ class TrainConfig:
     """First env step at which updates run."""
     updates_per_step: int = 10
     """Critic UTD (the paper's 10; the code's 20, spec §10 #1)."""
+    update_every: int = 1
+    """Run the updates every this many env steps (DMC code: 2, i.e. UTD 0.5, spec §8)."""
     actor_delay: int | None = None
     """One actor and α update every this many critic updates; None: updates_per_step (actor UTD 1)."""
     replay_size: int = 1_000_000
@@ -193,6 +195,7 @@ def validate(cfg: Config) -> None:
          f'network.hidden_dim={n.hidden_dim}, network.num_blocks={n.num_blocks} must be >= 1'),
         (t.total_steps >= 0, f'train.total_steps={t.total_steps} must be >= 0'),
         (t.updates_per_step >= 0, f'train.updates_per_step={t.updates_per_step} must be >= 0'),
+        (t.update_every >= 1, f'train.update_every={t.update_every} must be >= 1'),
         (t.actor_delay is None or t.actor_delay >= 1,
          f'train.actor_delay={t.actor_delay} must be >= 1'),
         (t.learning_starts >= 1, f'train.learning_starts={t.learning_starts} must be >= 1'),

@@ -152,7 +152,7 @@ class Trainer:
             st.env_steps += 1
             st.episode_return += reward
             st.episode_length += 1
-            if st.env_steps >= t.learning_starts and len(self.replay) >= 1:
+            if st.env_steps >= t.learning_starts and st.env_steps % t.update_every == 0:
                 for _ in range(t.updates_per_step):
                     batch = self.replay.sample(self.cfg.agent.batch_size, self.rng)
                     metrics = agent.update(batch, (agent.num_updates + 1) % delay == 0)
@@ -174,8 +174,10 @@ class Trainer:
                 self.obs = self.env.reset()
             if not math.isfinite(reward):
                 raise RuntimeError(f'non-finite reward {reward} at env step {st.env_steps}')
-        bar.close()
         st.wall_s = wall0 + time.perf_counter() - start
+        if not self.rows or int(self.rows[-1]['env_steps']) != st.env_steps:
+            self._evaluate(bar)          # a run always ends with an evaluation row
+        bar.close()
         self.save()
         self.plot()
         self.tb.close()

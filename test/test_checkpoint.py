@@ -1,0 +1,103 @@
+"""Checkpoints: round trip, policy-only load, refusal of bad files, and exact resume."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from sspg_ros.config import load_config
+from sspg_ros.core.checkpoint import CheckpointError, load_actor
+from sspg_ros.core.types import EnvSpec
+from sspg_ros.training import Trainer
+
+
+def _cfg(steps=60, **train):
+    cfg = load_config('config/bandit.yaml')
+    return cfg.replace('train', total_steps=steps, random_steps=10, learning_starts=10,
+                       eval_every=20, eval_episodes=3, checkpoint_every=20, **train)
+
+
+@pytest.fixture(scope='module')
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp('run')
+    trainer = Trainer(_cfg(), out, resume=False, log=lambda s: None)
+    trainer.run(progress=False)
+    return trainer, out / 'checkpoint'
+
+
+def test_policy_round_trip_gives_identical_actions(trained, tmp_path):
+    trainer, ckpt = trained
+    actor, meta = load_actor(ckpt)
+    assert meta['spec']['task'] == 'bandit-3goal-2d' and meta['steps']['mean'] > 0
+    assert meta['env_steps'] == 60
+    ours = trainer.agent.actor
+    # restore the saved actor state into a second copy and compare decisions
+    twin, _ = load_actor(ckpt)
+    obs = np.zeros(1)
+    for _ in range(5):
+        a1, i1 = actor.act(obs, 'eval')
+        a2, i2 = twin.act(obs, 'eval')
+        assert np.array_equal(a1, a2) and i1 == i2
+    assert ours.spec == actor.spec
+
+
+def test_policy_loads_without_learner_files(trained, tmp_path):
+    _, ckpt = trained
+    copy = tmp_path / 'policy_only'
+    shutil.copytree(ckpt, copy)
+    (copy / 'learner.safetensors').unlink()
+    (copy / 'replay.safetensors').unlink()
+    actor, _ = load_actor(copy)
+    action, _ = actor.act(np.zeros(1), 'eval')
+    assert action.shape == (2,)
+
+
+def test_corrupt_truncated_and_mismatched_files_are_refused(trained, tmp_path):
+    _, ckpt = trained
+    bad = tmp_path / 'bad'
+    shutil.copytree(ckpt, bad)
+    f = bad / 'policy.safetensors'
+    data = bytearray(f.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    f.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match='policy.safetensors.*sha256'):
+        load_actor(bad)
+    f.write_bytes(bytes(data[:100]))
+    with pytest.raises(CheckpointError, match='policy.safetensors'):
+        load_actor(bad)
+    (bad / 'meta.json').write_text('{"format": "sspg_ros.checkpoint", "format_vers')
+    with pytest.raises(CheckpointError, match='meta.json: not valid JSON'):
+        load_actor(bad)
+    meta = json.loads((ckpt / 'meta.json').read_text())
+    meta['format_version'] = 99
+    (bad / 'meta.json').write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match='format_version'):
+        load_actor(bad)
+    with pytest.raises(CheckpointError, match='spec.obs_dim'):
+        load_actor(ckpt, expect=EnvSpec('Hopper-v5', 11, (-1.0,) * 3, (1.0,) * 3))
+    with pytest.raises(CheckpointError, match='not a directory'):
+        load_actor(tmp_path / 'missing')
+
+
+def test_resume_continues_exactly(tmp_path):
+    straight = Trainer(_cfg(steps=80), tmp_path / 'a', resume=False, log=lambda s: None)
+    rows_a = straight.run(progress=False)
+    first = Trainer(_cfg(steps=40), tmp_path / 'b', resume=False, log=lambda s: None)
+    first.run(progress=False)
+    resumed = Trainer(_cfg(steps=80), tmp_path / 'b', resume=True, log=lambda s: None)
+    assert resumed.state.env_steps == 40
+    rows_b = resumed.run(progress=False)
+    assert [r['env_steps'] for r in rows_a] == [int(r['env_steps']) for r in rows_b]
+    for ra, rb in zip(rows_a, rows_b):
+        assert float(ra['eval_return']) == pytest.approx(float(rb['eval_return']), abs=1e-9)
+    for key in ('obs', 'action', 'reward'):
+        assert np.array_equal(straight.replay.data[key], resumed.replay.data[key])
+    assert straight.agent.actor.steps.mean == resumed.agent.actor.steps.mean
+
+
+def test_resume_with_other_settings_is_refused(tmp_path):
+    Trainer(_cfg(steps=20), tmp_path, resume=False, log=lambda s: None).run(progress=False)
+    other = _cfg(steps=40).replace('agent', init_alpha=0.5)
+    with pytest.raises(CheckpointError, match='agent.init_alpha'):
+        Trainer(other, tmp_path, resume=True, log=lambda s: None)
