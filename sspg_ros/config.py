@@ -1,7 +1,9 @@
-"""Typed, frozen configuration for SSPG: one source of defaults for the CLI, the nodes and checkpoints.
+"""
+Typed, frozen configuration: one source of defaults for the CLI, the nodes and checkpoints.
 
-Defaults follow the official MuJoCo code wherever the spec (``sspg-algorithm.md``) says so; where the paper
-differs, the paper's value is available as an option and the field's docstring says which is which (spec §10).
+Defaults follow the official MuJoCo code wherever the spec (``sspg-algorithm.md``) says so; where
+the paper differs, the paper's value is available as an option and the field's docstring says which
+is which (spec §10).
 """
 
 from __future__ import annotations
@@ -24,7 +26,10 @@ class NetworkConfig:
     """Body shared by the BT-policy and each critic (spec §2.2)."""
 
     arch: Literal['modern', 'mlp'] = 'modern'
-    """'modern': Dense-ReLU, residual block(s) with LayerNorm and spectral norm, Dense. 'mlp': plain ReLU MLP."""
+    """
+    'modern': Dense-ReLU, residual block(s) with LayerNorm and spectral norm, Dense. 'mlp':
+    plain ReLU MLP.
+    """
     hidden_dim: int = 256
     """Width of every hidden layer."""
     num_blocks: int = 1
@@ -48,18 +53,29 @@ class ReasoningConfig:
     eval_max_steps: int | None = None
     """Separate cap for evaluation decisions (paper Table 8); None: use max_steps."""
     fixed_steps: int | None = None
-    """Run exactly this many steps and skip the PSRF (SSPGFixedSteps, spec §7.3). None: adaptive."""
+    """
+    Run exactly this many steps and skip the PSRF (SSPGFixedSteps, spec §7.3). None:
+    adaptive.
+    """
     psrf_mode: Literal['symmetrised', 'exact'] = 'symmetrised'
-    """'symmetrised': the code's λ_max((W⁺B + (W⁺B)ᵀ)/2) (spec §5.1). 'exact': generalised eigenvalue."""
+    """
+    'symmetrised': the code's λ_max((W⁺B + (W⁺B)ᵀ)/2) (spec §5.1). 'exact': generalised
+    eigenvalue.
+    """
     search: Literal['forward', 'backtrack'] = 'forward'
-    """'forward': the code's search from ⌊N̂⌋−1 on. 'backtrack': the paper's App. B search (spec §5.4)."""
+    """
+    'forward': the code's search from ⌊N̂⌋−1 on. 'backtrack': the paper's App. B search (spec
+    §5.4).
+    """
     steps_decay: float = 0.99
     """ρ of the running mean N̂ (spec §5.2)."""
     initial_steps: float = 4.0
     """N̂ before the first decision (shared_steps, spec §6.7)."""
     eval_action: Literal['sample', 'mean', 'argmax_q'] = 'sample'
-    """Evaluation read-out: a random chain's final belief (MuJoCo code), c·tanh(μ) at that belief, or the
-    argmax of the penalised critic over all visited beliefs (DMC code, spec §4.6)."""
+    """
+    Evaluation read-out: a random chain's final belief (MuJoCo code), c·tanh(μ) at that belief,
+    or the argmax of the penalised critic over all visited beliefs (DMC code, spec §4.6).
+    """
 
 
 @dataclass(frozen=True)
@@ -67,7 +83,10 @@ class AgentConfig:
     """Learner settings (spec §3, §6, §6.8)."""
 
     algo: Literal['sspg', 'sac'] = 'sspg'
-    """'sspg': BT-policy π(a'|a,s). 'sac': policy π(a|s), one step, same critics and losses (spec §7)."""
+    """
+    'sspg': BT-policy π(a'|a,s). 'sac': policy π(a|s), one step, same critics and losses (spec
+    §7).
+    """
     num_critics: int = 10
     """K, critic ensemble size."""
     gamma: float = 0.99
@@ -91,18 +110,30 @@ class AgentConfig:
     init_alpha: float = 1.0
     """Initial temperature α."""
     learn_alpha: bool = True
-    """Tune α towards the target entropy; False keeps α fixed at init_alpha (positional bandits, spec §9)."""
+    """
+    Tune α towards the target entropy; False keeps α fixed at init_alpha (positional bandits,
+    spec §9).
+    """
     target_entropy: float | None = None
     """H̄; None: the per-task table of the official code, else −d (spec §6.6)."""
     actor_grad_clip: float = 40.0
     """Global-norm clip of the actor gradient; 0 disables."""
     chain_backprop: int = 2
-    """Live steps K of the actor chain: steps i < K use the live weights, later ones the frozen copy (spec
-    §6.4; the code's 2, the paper's 1). -1: live weights at every step (the 'full backprop' ablation)."""
+    """
+    Live steps K of the actor chain: steps i < K use the live weights, later ones the frozen
+    copy (spec §6.4; the code's 2, the paper's 1). -1: live weights at every step (the 'full
+    backprop' ablation).
+    """
     detach_chain_inputs: bool = False
-    """Cut the belief path between steps, so each step's θ-gradient is local (the code's False mode)."""
+    """
+    Cut the belief path between steps, so each step's θ-gradient is local (the code's False
+    mode).
+    """
     actor_chain_init: Literal['target_chain', 'replay_action'] = 'target_chain'
-    """Actor chain start: final target-chain belief at s′ (MuJoCo) or the replay action (DMC), spec §6.4."""
+    """
+    Actor chain start: final target-chain belief at s′ (MuJoCo) or the replay action (DMC), spec
+    §6.4.
+    """
     unbiased_logprobs: bool = False
     """Leave the generating component out of the mixture log-density (spec §6.5)."""
     batch_size: int = 256
@@ -128,7 +159,10 @@ class TrainConfig:
     update_every: int = 1
     """Run the updates every this many env steps (DMC code: 2, i.e. UTD 0.5, spec §8)."""
     actor_delay: int | None = None
-    """One actor and α update every this many critic updates; None: updates_per_step (actor UTD 1)."""
+    """
+    One actor and α update every this many critic updates; None: updates_per_step (actor UTD
+    1).
+    """
     replay_size: int = 1_000_000
     """Replay capacity in transitions."""
     max_episode_steps: int = 1000
@@ -165,23 +199,32 @@ class Config:
     def replace(self, section: str, **changes: Any) -> 'Config':
         """Return a copy with fields of one section changed."""
         return dataclasses.replace(
-            self, **{section: dataclasses.replace(getattr(self, section), **changes)})
+            self, **{section: dataclasses.replace(getattr(self, section), **changes)}
+        )
 
 
 def validate(cfg: Config) -> None:
     """Raise ConfigError naming the field and value of any impossible setting."""
     r, a, t, n = cfg.reasoning, cfg.agent, cfg.train, cfg.network
     checks = [
-        (r.num_chains >= 2 or r.fixed_steps is not None or a.algo == 'sac',
-         f'reasoning.num_chains={r.num_chains}: adaptive reasoning needs at least 2 chains'),
+        (
+            r.num_chains >= 2 or r.fixed_steps is not None or a.algo == 'sac',
+            f'reasoning.num_chains={r.num_chains}: adaptive reasoning needs at least 2 chains',
+        ),
         (r.num_chains >= 1, f'reasoning.num_chains={r.num_chains} must be >= 1'),
         (1 <= r.max_steps <= 1024, f'reasoning.max_steps={r.max_steps} must be in [1, 1024]'),
-        (2 <= r.min_steps <= max(r.max_steps, 2),
-         f'reasoning.min_steps={r.min_steps} must be in [2, max_steps={r.max_steps}]'),
-        (r.eval_max_steps is None or r.eval_max_steps >= 1,
-         f'reasoning.eval_max_steps={r.eval_max_steps} must be >= 1'),
-        (r.fixed_steps is None or r.fixed_steps >= 1,
-         f'reasoning.fixed_steps={r.fixed_steps} must be >= 1'),
+        (
+            2 <= r.min_steps <= max(r.max_steps, 2),
+            f'reasoning.min_steps={r.min_steps} must be in [2, max_steps={r.max_steps}]',
+        ),
+        (
+            r.eval_max_steps is None or r.eval_max_steps >= 1,
+            f'reasoning.eval_max_steps={r.eval_max_steps} must be >= 1',
+        ),
+        (
+            r.fixed_steps is None or r.fixed_steps >= 1,
+            f'reasoning.fixed_steps={r.fixed_steps} must be >= 1',
+        ),
         (r.psrf_threshold > 1.0, f'reasoning.psrf_threshold={r.psrf_threshold} must be > 1'),
         (0.0 <= r.steps_decay < 1.0, f'reasoning.steps_decay={r.steps_decay} must be in [0, 1)'),
         (r.initial_steps >= 1.0, f'reasoning.initial_steps={r.initial_steps} must be >= 1'),
@@ -191,18 +234,26 @@ def validate(cfg: Config) -> None:
         (a.init_alpha > 0.0, f'agent.init_alpha={a.init_alpha} must be > 0'),
         (a.chain_backprop >= -1, f'agent.chain_backprop={a.chain_backprop} must be >= -1'),
         (a.batch_size >= 1, f'agent.batch_size={a.batch_size} must be >= 1'),
-        (n.hidden_dim >= 1 and n.num_blocks >= 1,
-         f'network.hidden_dim={n.hidden_dim}, network.num_blocks={n.num_blocks} must be >= 1'),
+        (
+            n.hidden_dim >= 1 and n.num_blocks >= 1,
+            f'network.hidden_dim={n.hidden_dim}, network.num_blocks={n.num_blocks} must be >= 1',
+        ),
         (t.total_steps >= 0, f'train.total_steps={t.total_steps} must be >= 0'),
         (t.updates_per_step >= 0, f'train.updates_per_step={t.updates_per_step} must be >= 0'),
         (t.update_every >= 1, f'train.update_every={t.update_every} must be >= 1'),
-        (t.actor_delay is None or t.actor_delay >= 1,
-         f'train.actor_delay={t.actor_delay} must be >= 1'),
+        (
+            t.actor_delay is None or t.actor_delay >= 1,
+            f'train.actor_delay={t.actor_delay} must be >= 1',
+        ),
         (t.learning_starts >= 1, f'train.learning_starts={t.learning_starts} must be >= 1'),
-        (t.replay_size >= a.batch_size,
-         f'train.replay_size={t.replay_size} is smaller than agent.batch_size={a.batch_size}'),
-        (t.eval_every >= 1 and t.eval_episodes >= 0,
-         f'train.eval_every={t.eval_every}, train.eval_episodes={t.eval_episodes} invalid'),
+        (
+            t.replay_size >= a.batch_size,
+            f'train.replay_size={t.replay_size} is smaller than agent.batch_size={a.batch_size}',
+        ),
+        (
+            t.eval_every >= 1 and t.eval_episodes >= 0,
+            f'train.eval_every={t.eval_every}, train.eval_episodes={t.eval_episodes} invalid',
+        ),
         (t.max_episode_steps >= 1, f'train.max_episode_steps={t.max_episode_steps} must be >= 1'),
     ]
     for ok, message in checks:
@@ -211,7 +262,8 @@ def validate(cfg: Config) -> None:
     if a.algo == 'sac' and r.fixed_steps not in (None, 1):
         raise ConfigError(
             f'agent.algo=sac with reasoning.fixed_steps={r.fixed_steps}: SAC is the 1-step case; '
-            'use algo=sspg for a fixed number of reasoning steps')
+            'use algo=sspg for a fixed number of reasoning steps'
+        )
     if a.algo == 'sac' and r.search == 'backtrack':
         raise ConfigError('agent.algo=sac with reasoning.search=backtrack: SAC does not reason')
 
@@ -287,6 +339,6 @@ def load_config(path: str | Path, base: Config | None = None) -> Config:
 
 
 def sac_config(cfg: Config) -> Config:
-    """Return the SAC special case of ``cfg``: same critics and schedule, a 1-step policy π(a|s)."""
+    """Return the SAC special case of ``cfg``: same critics and schedule, one-step π(a|s)."""
     cfg = cfg.replace('agent', algo='sac')
     return cfg.replace('reasoning', fixed_steps=1, num_chains=1, eval_action='mean')

@@ -1,7 +1,9 @@
-"""Training CLI: ``python -m sspg_ros.train --agent sspg --env InvertedPendulum-v5 --out runs/ip``.
+"""
+Training CLI: ``python -m sspg_ros.train --agent sspg --env InvertedPendulum-v5 --out runs/ip``.
 
-Settings come from the typed defaults in ``sspg_ros.config``, overlaid by ``--config`` YAML, overlaid by the
-flags. Re-running with the same ``--out`` resumes from ``OUT/checkpoint`` (``--fresh`` starts over).
+Settings come from the typed defaults in ``sspg_ros.config``, overlaid by ``--config`` YAML,
+overlaid by the flags. Re-running with the same ``--out`` resumes from ``OUT/checkpoint``
+(``--fresh`` starts over).
 """
 
 from __future__ import annotations
@@ -18,8 +20,11 @@ from sspg_ros.config import Config, ConfigError, load_config, sac_config
 def build_config(args: argparse.Namespace) -> Config:
     """Defaults ← YAML ← flags."""
     cfg = load_config(args.config) if args.config else Config()
-    train = {k: v for k, v in (('env', args.env), ('total_steps', args.steps), ('seed', args.seed))
-             if v is not None}
+    train = {
+        k: v
+        for k, v in (('env', args.env), ('total_steps', args.steps), ('seed', args.seed))
+        if v is not None
+    }
     if train:
         cfg = cfg.replace('train', **train)
     if args.agent == 'sac':
@@ -32,7 +37,7 @@ def build_config(args: argparse.Namespace) -> Config:
 
 
 def parser() -> argparse.ArgumentParser:
-    """The CLI's arguments."""
+    """Build the argument parser."""
     p = argparse.ArgumentParser(prog='sspg_train', description=__doc__.split('\n\n')[0])
     p.add_argument('--agent', choices=['sspg', 'sac'], default='sspg')
     p.add_argument('--env', help='task id: Gymnasium id, dmc:<domain>-<task>, bandit-<G>goal-<D>d')
@@ -40,7 +45,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument('--seed', type=int)
     p.add_argument('--config', type=Path, help='YAML preset, e.g. config/paper_mujoco.yaml')
     p.add_argument('--out', type=Path, default=Path('runs/default'), help='run directory')
-    p.add_argument('--stop-at-return', type=float, help='stop once an evaluation reaches this mean return')
+    p.add_argument(
+        '--stop-at-return', type=float, help='stop once an evaluation reaches this mean return'
+    )
     p.add_argument('--fresh', action='store_true', help='delete OUT first instead of resuming')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     return p
@@ -59,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     from sspg_ros.core.checkpoint import CheckpointError
     from sspg_ros.envs import EnvError, UnknownTaskError
     from sspg_ros.training import Trainer
+
     try:
         trainer = Trainer(cfg, args.out)
         rows = trainer.run(progress=not args.no_progress)
@@ -67,10 +75,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     best = max((float(r['eval_return']) for r in rows), default=math.nan)
     last = rows[-1] if rows else {}
-    print(f'{cfg.agent.algo} {cfg.train.env} seed {cfg.train.seed}: env_steps={trainer.state.env_steps} '
-          f'last_eval={float(last.get("eval_return", math.nan)):.2f} best_eval={best:.2f} '
-          f'mean_steps={trainer.agent.actor.steps.mean:.2f} wall={trainer.state.wall_s:.0f}s '
-          f'out={args.out}')
+    print(
+        f'{cfg.agent.algo} {cfg.train.env} seed {cfg.train.seed}: '
+        f'env_steps={trainer.state.env_steps} '
+        f'last_eval={float(last.get("eval_return", math.nan)):.2f} best_eval={best:.2f} '
+        f'mean_steps={trainer.agent.actor.steps.mean:.2f} wall={trainer.state.wall_s:.0f}s '
+        f'out={args.out}'
+    )
     return 0
 
 

@@ -1,8 +1,12 @@
-"""The training loop without ROS: collect, update, evaluate, log, checkpoint, resume (spec §6.1, §6.2).
+"""
+The training loop without ROS: collect, update, evaluate, log, checkpoint, resume.
 
-A run directory holds ``metrics.csv``, TensorBoard scalars under ``tb/``, ``learning_curve.png`` and the
-resumable checkpoint ``checkpoint/``. Resumable checkpoints are written at episode ends (before the next reset),
-so a resumed run replays exactly what an uninterrupted run would have done.
+Spec §6.1, §6.2.
+
+A run directory holds ``metrics.csv``, TensorBoard scalars under ``tb/``, ``learning_curve.png``
+and the resumable checkpoint ``checkpoint/``. Resumable checkpoints are written at episode ends
+(before the next reset), so a resumed run replays exactly what an uninterrupted run would have
+done.
 """
 
 from __future__ import annotations
@@ -15,17 +19,33 @@ import time
 from typing import Any, Callable
 
 import numpy as np
-import torch
-
 from sspg_ros.config import Config
 from sspg_ros.core.agent import Agent, as_numpy_metrics
-from sspg_ros.core.checkpoint import (CheckpointError, read_meta, read_tensors, restore_actor,
-                                      save_checkpoint)
+from sspg_ros.core.checkpoint import (
+    CheckpointError,
+    read_meta,
+    read_tensors,
+    restore_actor,
+    save_checkpoint,
+)
 from sspg_ros.core.replay import ReplayBuffer
 from sspg_ros.envs import Env, make_env
+import torch
 
-COLUMNS = ['env_steps', 'eval_return', 'eval_return_std', 'eval_length', 'train_return', 'episodes',
-           'updates', 'mean_steps', 'alpha', 'critic_loss', 'actor_loss', 'wall_s']
+COLUMNS = [
+    'env_steps',
+    'eval_return',
+    'eval_return_std',
+    'eval_length',
+    'train_return',
+    'episodes',
+    'updates',
+    'mean_steps',
+    'alpha',
+    'critic_loss',
+    'actor_loss',
+    'wall_s',
+]
 
 
 @dataclasses.dataclass
@@ -42,7 +62,7 @@ class LoopState:
 
 
 def evaluate(agent: Agent, env: Env, episodes: int) -> tuple[float, float, float]:
-    """Run evaluation episodes with the eval memory (N̂ untouched, spec §4.6): mean, std return, mean length."""
+    """Evaluate with the eval memory, N̂ untouched (spec §4.6): mean, std return, mean length."""
     returns, lengths = [], []
     for _ in range(episodes):
         obs, done, ret, n = env.reset(), False, 0.0, 0
@@ -58,8 +78,9 @@ def evaluate(agent: Agent, env: Env, episodes: int) -> tuple[float, float, float
 class Trainer:
     """Owns the env, agent, replay and logs of one run directory."""
 
-    def __init__(self, cfg: Config, out: str | Path, resume: bool = True,
-                 log: Callable[[str], None] = print) -> None:
+    def __init__(
+        self, cfg: Config, out: str | Path, resume: bool = True, log: Callable[[str], None] = print
+    ) -> None:
         self.cfg, self.out, self.log = cfg, Path(out), log
         t = cfg.train
         if t.torch_threads > 0:
@@ -80,6 +101,7 @@ class Trainer:
             self.obs = self.env.reset(seed=t.seed)
             self.eval_env.reset(seed=t.seed + 100)
         from torch.utils.tensorboard import SummaryWriter
+
         self.tb = SummaryWriter(str(self.out / 'tb'), purge_step=self.state.env_steps or None)
         self._last_metrics: dict[str, float] = {}
 
@@ -89,13 +111,21 @@ class Trainer:
         meta = read_meta(self.ckpt)
         stored: Config = meta['_config']
         if stored.to_dict() != self.cfg.to_dict():
-            diff = [f'{s}.{k}' for s, sec in self.cfg.to_dict().items() for k, v in sec.items()
-                    if stored.to_dict()[s][k] != v and not (s == 'train' and k == 'total_steps')]
+            diff = [
+                f'{s}.{k}'
+                for s, sec in self.cfg.to_dict().items()
+                for k, v in sec.items()
+                if stored.to_dict()[s][k] != v and not (s == 'train' and k == 'total_steps')
+            ]
             if diff:
-                raise CheckpointError(f'{self.ckpt / "meta.json"}: field "config" differs from this run in '
-                                      f'{diff}; use another --out or the same settings')
+                raise CheckpointError(
+                    f'{self.ckpt / "meta.json"}: field "config" differs from this run in '
+                    f'{diff}; use another --out or the same settings'
+                )
         restore_actor(self.agent.actor, self.ckpt, meta)
-        self.agent.load_state(read_tensors(self.ckpt, 'learner.safetensors', meta), meta['learner'])
+        self.agent.load_state(
+            read_tensors(self.ckpt, 'learner.safetensors', meta), meta['learner']
+        )
         self.replay.load_tensors(read_tensors(self.ckpt, 'replay.safetensors', meta))
         loop = meta['loop']
         self.state = LoopState(**loop['state'])
@@ -122,23 +152,36 @@ class Trainer:
 
     def save(self) -> Path:
         """Write the resumable checkpoint (call at an episode end, before the next reset)."""
-        loop = {'state': dataclasses.asdict(self.state), 'rng': self.rng.bit_generator.state,
-                'env_rng': self.env.rng_state(), 'eval_env_rng': self.eval_env.rng_state()}
-        return save_checkpoint(self.ckpt, self.agent.actor,
-                               {'env_steps': self.state.env_steps, 'loop': loop,
-                                'learner': self.agent.state_meta()},
-                               learner=self.agent.state_tensors(), replay=self.replay.state_tensors())
+        loop = {
+            'state': dataclasses.asdict(self.state),
+            'rng': self.rng.bit_generator.state,
+            'env_rng': self.env.rng_state(),
+            'eval_env_rng': self.eval_env.rng_state(),
+        }
+        return save_checkpoint(
+            self.ckpt,
+            self.agent.actor,
+            {'env_steps': self.state.env_steps, 'loop': loop, 'learner': self.agent.state_meta()},
+            learner=self.agent.state_tensors(),
+            replay=self.replay.state_tensors(),
+        )
 
     # ----- the loop -----
 
     def run(self, progress: bool = True) -> list[dict[str, Any]]:
-        """Train until train.total_steps env steps or train.stop_at_return; return the metric rows."""
+        """Train until train.total_steps env steps or train.stop_at_return; return the rows."""
         t, st = self.cfg.train, self.state
-        actor, agent, spec = self.agent.actor, self.agent, self.env.spec
+        actor, agent = self.agent.actor, self.agent
         delay = t.actor_delay or max(1, t.updates_per_step)
         from tqdm import tqdm
-        bar = tqdm(total=t.total_steps, initial=st.env_steps, disable=not progress, unit='step',
-                   dynamic_ncols=True)
+
+        bar = tqdm(
+            total=t.total_steps,
+            initial=st.env_steps,
+            disable=not progress,
+            unit='step',
+            dynamic_ncols=True,
+        )
         start, wall0 = time.perf_counter(), st.wall_s
         stop = False
         while st.env_steps < t.total_steps and not stop:
@@ -176,7 +219,7 @@ class Trainer:
                 raise RuntimeError(f'non-finite reward {reward} at env step {st.env_steps}')
         st.wall_s = wall0 + time.perf_counter() - start
         if not self.rows or int(self.rows[-1]['env_steps']) != st.env_steps:
-            self._evaluate(bar)          # a run always ends with an evaluation row
+            self._evaluate(bar)  # a run always ends with an evaluation row
         bar.close()
         self.save()
         self.plot()
@@ -185,14 +228,26 @@ class Trainer:
 
     def _evaluate(self, bar: Any) -> bool:
         t, st, agent = self.cfg.train, self.state, self.agent
-        ret, std, length = evaluate(agent, self.eval_env, t.eval_episodes) if t.eval_episodes else \
-            (math.nan, math.nan, math.nan)
+        ret, std, length = (
+            evaluate(agent, self.eval_env, t.eval_episodes)
+            if t.eval_episodes
+            else (math.nan, math.nan, math.nan)
+        )
         m = self._last_metrics
-        row = {'env_steps': st.env_steps, 'eval_return': ret, 'eval_return_std': std, 'eval_length': length,
-               'train_return': st.last_train_return, 'episodes': st.episodes, 'updates': agent.num_updates,
-               'mean_steps': agent.actor.steps.mean, 'alpha': float(agent.alpha),
-               'critic_loss': m.get('critic_loss', math.nan), 'actor_loss': m.get('actor_loss', math.nan),
-               'wall_s': round(st.wall_s, 2)}
+        row = {
+            'env_steps': st.env_steps,
+            'eval_return': ret,
+            'eval_return_std': std,
+            'eval_length': length,
+            'train_return': st.last_train_return,
+            'episodes': st.episodes,
+            'updates': agent.num_updates,
+            'mean_steps': agent.actor.steps.mean,
+            'alpha': float(agent.alpha),
+            'critic_loss': m.get('critic_loss', math.nan),
+            'actor_loss': m.get('actor_loss', math.nan),
+            'wall_s': round(st.wall_s, 2),
+        }
         self.rows.append(row)
         self._write_rows()
         for k, v in row.items():
@@ -207,8 +262,10 @@ class Trainer:
         if not self.rows:
             return None
         import matplotlib
+
         matplotlib.use('Agg')
         import matplotlib.pyplot as plt
+
         x = np.array([float(r['env_steps']) for r in self.rows])
         y = np.array([float(r['eval_return']) for r in self.rows])
         s = np.array([float(r['eval_return_std']) for r in self.rows])

@@ -5,17 +5,24 @@ import shutil
 
 import numpy as np
 import pytest
-
 from sspg_ros.config import load_config
 from sspg_ros.core.checkpoint import CheckpointError, load_actor
-from sspg_ros.core.types import EnvSpec
+from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.training import Trainer
 
 
 def _cfg(steps=60, **train):
     cfg = load_config('config/bandit.yaml')
-    return cfg.replace('train', total_steps=steps, random_steps=10, learning_starts=10,
-                       eval_every=20, eval_episodes=3, checkpoint_every=20, **train)
+    return cfg.replace(
+        'train',
+        total_steps=steps,
+        random_steps=10,
+        learning_starts=10,
+        eval_every=20,
+        eval_episodes=3,
+        checkpoint_every=20,
+        **train
+    )
 
 
 @pytest.fixture(scope='module')

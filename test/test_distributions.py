@@ -2,10 +2,9 @@
 
 import math
 
+from sspg_ros.core.distributions import mixture_log_prob, tanh_gaussian_log_prob
 import torch
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
-
-from sspg_ros.core.distributions import mixture_log_prob, tanh_gaussian_log_prob
 
 
 def test_single_component_mixture_is_sac_log_prob():
@@ -17,7 +16,9 @@ def test_single_component_mixture_is_sac_log_prob():
     ref = TransformedDistribution(Normal(mu[:, 0], log_std[:, 0].exp()), TanhTransform())
     expected = ref.log_prob(torch.tanh(u[:, 0])).sum(-1)
     assert torch.allclose(ours, expected, atol=1e-6)
-    assert torch.allclose(ours, tanh_gaussian_log_prob(u[:, 0], mu[:, 0], log_std[:, 0]), atol=1e-10)
+    assert torch.allclose(
+        ours, tanh_gaussian_log_prob(u[:, 0], mu[:, 0], log_std[:, 0]), atol=1e-10
+    )
 
 
 def test_one_dimensional_mixture_matches_brute_force():
@@ -28,8 +29,13 @@ def test_one_dimensional_mixture_matches_brute_force():
     u = torch.tensor([-0.7, 0.0, 0.95, 1.5], dtype=torch.float64).reshape(1, 4, 1)
     got = mixture_log_prob(u, mu, log_std)[0]
     for n, un in enumerate(u.flatten().tolist()):
-        dens = sum(math.exp(-0.5 * ((un - m) / s) ** 2) / (s * math.sqrt(2 * math.pi))
-                   for m, s in zip(mus, sigmas)) / 4
+        dens = (
+            sum(
+                math.exp(-0.5 * ((un - m) / s) ** 2) / (s * math.sqrt(2 * math.pi))
+                for m, s in zip(mus, sigmas)
+            )
+            / 4
+        )
         jac = 1 - math.tanh(un) ** 2
         assert abs(got[n].item() - math.log(dens / jac)) < 1e-10
 

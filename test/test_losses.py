@@ -3,12 +3,11 @@
 import itertools
 
 import numpy as np
-import torch
-
 from sspg_ros.config import Config
 from sspg_ros.core.agent import Agent, rollout
+from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.losses import critic_loss, penalised_value, td_target, uncertainty
-from sspg_ros.core.types import EnvSpec
+import torch
 
 
 def test_two_critics_half_penalty_is_min():
@@ -44,7 +43,7 @@ def _chain_grads(agent, live_steps):
     b0 = (torch.rand(8, 2, generator=g) * 2 - 1).requires_grad_(True)
     agent.policy.zero_grad(set_to_none=True)
     chain = rollout(agent.policy, s, b0, 4, g, live_steps=live_steps)
-    chain.beliefs[:, 2:].sum().backward()       # only beliefs produced by steps >= 2
+    chain.beliefs[:, 2:].sum().backward()  # only beliefs produced by steps >= 2
     grads = [p.grad for p in agent.policy.parameters()]
     return grads, b0.grad
 
@@ -53,7 +52,9 @@ def test_frozen_steps_carry_no_parameter_gradient():
     agent = _agent(0)
     grads, input_grad = _chain_grads(agent, live_steps=0)
     assert all(gr is None or torch.count_nonzero(gr) == 0 for gr in grads)
-    assert input_grad is not None and torch.count_nonzero(input_grad) > 0   # beliefs still carry gradient
+    assert (
+        input_grad is not None and torch.count_nonzero(input_grad) > 0
+    )  # beliefs still carry gradient
     grads, _ = _chain_grads(agent, live_steps=2)
     assert any(gr is not None and torch.count_nonzero(gr) > 0 for gr in grads)
 
@@ -70,11 +71,14 @@ def test_spectral_projection_bounds_the_norm():
     body = _agent(2).policy.body
 
     def norms():
-        return [torch.linalg.matrix_norm(body.weight[i].detach()[0], ord=2).item() for i in body.sn_index]
+        return [
+            torch.linalg.matrix_norm(body.weight[i].detach()[0], ord=2).item()
+            for i in body.sn_index
+        ]
 
     before = norms()
     body.project_()
-    assert all(n >= 1.0 - 1e-5 for n in norms())     # one power step under-estimates σ_max
+    assert all(n >= 1.0 - 1e-5 for n in norms())  # one power step under-estimates σ_max
     assert not body.stale
     for _ in range(30):
         body.project_()

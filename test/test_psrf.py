@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-
 from sspg_ros.core.reasoning import psrf, PSRFAccumulator
 
 
@@ -65,7 +64,7 @@ def test_exact_variant_is_generalised_eigenvalue():
     b = dm.T @ dm / (m - 1)
     lam = np.linalg.eigvals(np.linalg.solve(w, b)).real.max()
     assert psrf(x, mode='exact') == pytest.approx(math.sqrt((n - 1) / n + lam), rel=1e-8)
-    assert psrf(x) >= psrf(x, mode='exact') - 1e-9   # the code's variant is the conservative one
+    assert psrf(x) >= psrf(x, mode='exact') - 1e-9  # the code's variant is the conservative one
 
 
 def test_incremental_accumulator_equals_batch():
@@ -75,7 +74,7 @@ def test_incremental_accumulator_equals_batch():
     for t in range(10):
         acc.add(x[:, t])
         if t >= 1:
-            assert acc.value() == pytest.approx(psrf(x[:, :t + 1]), rel=1e-7)
+            assert acc.value() == pytest.approx(psrf(x[:, : t + 1]), rel=1e-7)
 
 
 def test_non_finite_chains_never_converge_and_bad_shapes_are_refused():

@@ -4,28 +4,37 @@ import time
 
 import numpy as np
 import pytest
-import torch
-
 from sspg_ros.config import Config
 from sspg_ros.core.agent import Agent
+from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.reasoning import StepsEstimator
-from sspg_ros.core.types import EnvSpec
 from sspg_ros.envs import make_env
 from sspg_ros.training import evaluate
+import torch
 
 
-@pytest.mark.parametrize('mean, n_min, length', [
-    (4.0, 3, 4), (4.01, 3, 5), (3.99, 2, 4), (2.0, 1, 2), (16.0, 15, 16), (1.0, 0, 1), (2.5, 1, 3)])
+@pytest.mark.parametrize(
+    'mean, n_min, length',
+    [
+        (4.0, 3, 4),
+        (4.01, 3, 5),
+        (3.99, 2, 4),
+        (2.0, 1, 2),
+        (16.0, 15, 16),
+        (1.0, 0, 1),
+        (2.5, 1, 3),
+    ],
+)
 def test_steps_readouts_at_boundaries(mean, n_min, length):
     est = StepsEstimator(initial=4.0, decay=0.0)
-    est.update(mean)                       # ρ = 0: N̂ becomes exactly `mean`
+    est.update(mean)  # ρ = 0: N̂ becomes exactly `mean`
     assert est.mean == mean
     assert (est.min_check, est.train_length, est.target_length) == (n_min, length, length)
 
 
 def test_steps_running_mean_and_initial_state():
     est = StepsEstimator(initial=4.0, decay=0.99)
-    assert (est.min_check, est.train_length) == (0, 4)      # first decision checks from k = 2
+    assert (est.min_check, est.train_length) == (0, 4)  # first decision checks from k = 2
     est.update(16)
     assert est.mean == pytest.approx(0.99 * 4 + 0.01 * 16)
     assert (est.min_check, est.train_length) == (3, 5)
@@ -33,7 +42,9 @@ def test_steps_running_mean_and_initial_state():
 
 def _agent(**reasoning):
     cfg = Config().replace('reasoning', **reasoning).replace('network', hidden_dim=64)
-    return Agent(cfg.replace('agent', num_critics=2), EnvSpec('Hopper-v5', 11, (-1.0,) * 3, (1.0,) * 3))
+    return Agent(
+        cfg.replace('agent', num_critics=2), EnvSpec('Hopper-v5', 11, (-1.0,) * 3, (1.0,) * 3)
+    )
 
 
 def test_step_limits_are_respected():
@@ -55,7 +66,9 @@ def test_step_limits_are_respected():
 def test_deadline_stops_reasoning_with_current_beliefs():
     agent = _agent()
     obs = np.zeros(11)
-    action, info = agent.actor.act(obs, 'eval', threshold=1.0 + 1e-12, deadline=time.perf_counter())
+    action, info = agent.actor.act(
+        obs, 'eval', threshold=1.0 + 1e-12, deadline=time.perf_counter()
+    )
     assert info.stop == 'deadline' and info.steps == 1
     assert np.all(np.abs(action) <= 1.0)
 
@@ -72,7 +85,9 @@ def test_memory_is_final_beliefs_and_only_exploration_updates_steps():
     assert agent.actor.steps.mean == n_hat
     mem = agent.actor.memory['eval']
     assert not torch.equal(mem, before_eval)
-    assert any(np.allclose(action, row) for row in mem.numpy())      # executed = one chain's final belief
+    assert any(
+        np.allclose(action, row) for row in mem.numpy()
+    )  # executed = one chain's final belief
 
 
 def test_memory_persists_across_episode_reset():
@@ -91,7 +106,8 @@ def test_memory_persists_across_episode_reset():
     agent.actor.act = recording_act
     env.reset(seed=0)
     evaluate(agent, env, episodes=2)
-    # memory entering each decision equals the memory left by the previous one, across the reset too
+    # memory entering each decision equals the memory left by the previous one, across the reset
+    # too
     assert len(seen) > 4
     for left, entering in zip(seen[1::2], seen[2::2]):
         assert torch.equal(left, entering)

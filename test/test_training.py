@@ -6,7 +6,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from sspg_ros.config import Config, config_from_dict, ConfigError, load_config, sac_config
 from sspg_ros.envs import EnvError, make_env, UnknownTaskError
 from sspg_ros.envs.base import Env
@@ -19,8 +18,16 @@ def _quiet(cfg, out):
 
 def test_two_seeded_runs_are_equal(tmp_path):
     cfg = Config().replace('network', hidden_dim=32).replace('agent', num_critics=2, batch_size=32)
-    cfg = cfg.replace('train', env='InvertedPendulum-v5', total_steps=300, random_steps=100,
-                      learning_starts=100, updates_per_step=2, eval_every=150, eval_episodes=1)
+    cfg = cfg.replace(
+        'train',
+        env='InvertedPendulum-v5',
+        total_steps=300,
+        random_steps=100,
+        learning_starts=100,
+        updates_per_step=2,
+        eval_every=150,
+        eval_episodes=1,
+    )
     a, b = _quiet(cfg, tmp_path / 'a'), _quiet(cfg, tmp_path / 'b')
     rows_a, rows_b = a.run(progress=False), b.run(progress=False)
     strip = [{k: v for k, v in r.items() if k != 'wall_s'} for r in rows_a]
@@ -51,8 +58,18 @@ def test_positional_bandit_sspg_covers_every_goal_sac_picks_one(tmp_path):
 
 def test_cli_trains_and_writes_outputs(tmp_path):
     out = tmp_path / 'cli'
-    cmd = [sys.executable, '-m', 'sspg_ros.train', '--config', 'config/bandit.yaml', '--steps', '100',
-           '--out', str(out), '--no-progress']
+    cmd = [
+        sys.executable,
+        '-m',
+        'sspg_ros.train',
+        '--config',
+        'config/bandit.yaml',
+        '--steps',
+        '100',
+        '--out',
+        str(out),
+        '--no-progress',
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert 'best_eval=' in done.stdout
@@ -61,8 +78,12 @@ def test_cli_trains_and_writes_outputs(tmp_path):
     assert (out / 'learning_curve.png').stat().st_size > 1000
     assert list((out / 'tb').iterdir())
     assert (out / 'checkpoint' / 'meta.json').exists()
-    bad = subprocess.run(cmd[:3] + ['--env', 'NoSuchTask-v9', '--out', str(tmp_path / 'x')],
-                         capture_output=True, text=True, timeout=120)
+    bad = subprocess.run(
+        cmd[:3] + ['--env', 'NoSuchTask-v9', '--out', str(tmp_path / 'x')],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert bad.returncode == 2 and 'NoSuchTask-v9' in bad.stderr
 
 

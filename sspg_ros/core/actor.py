@@ -1,7 +1,8 @@
-"""The acting side of SSPG: a BT-policy, its two action memories and the reasoning loop (spec §4).
+"""
+The acting side of SSPG: a BT-policy, its two action memories and the reasoning loop (spec §4).
 
-Used as is by the training loop, the policy node and offline evaluation, so a run in one process and a run over
-ROS take the same actions for the same checkpoint and seed.
+Used as is by the training loop, the policy node and offline evaluation, so a run in one process
+and a run over ROS take the same actions for the same checkpoint and seed.
 """
 
 from __future__ import annotations
@@ -9,55 +10,80 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-import torch
-from torch import Tensor
-
 from sspg_ros.config import Config
+from sspg_ros.core.contracts import ActInfo, EnvSpec
 from sspg_ros.core.losses import penalised_value
 from sspg_ros.core.networks import BTPolicy, CriticEnsemble
 from sspg_ros.core.reasoning import Reasoner, StepsEstimator
-from sspg_ros.core.types import ActInfo, EnvSpec
+import torch
+from torch import Tensor
 
 Mode = Literal['explore', 'eval']
 
 
 class Actor:
-    """Acts with serial Markov chain reasoning from a persistent short-term action memory.
+    """
+    Acts with serial Markov chain reasoning from a persistent short-term action memory.
 
-    Two memories of M final beliefs (explore and eval), initialised uniformly in [−c, c]^d once and never reset
-    at episode boundaries (spec §4.1). N̂ is updated by exploration decisions only (spec §4.5).
+    Two memories of M final beliefs (explore and eval), initialised uniformly in [−c, c]^d once and
+    never reset at episode boundaries (spec §4.1). N̂ is updated by exploration decisions only
+    (spec §4.5).
     """
 
-    def __init__(self, cfg: Config, spec: EnvSpec, policy: BTPolicy, generator: torch.Generator,
-                 init_generator: torch.Generator, critic: CriticEnsemble | None = None) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        spec: EnvSpec,
+        policy: BTPolicy,
+        generator: torch.Generator,
+        init_generator: torch.Generator,
+        critic: CriticEnsemble | None = None,
+    ) -> None:
         self.cfg, self.spec, self.policy, self.critic = cfg, spec, policy, critic
         r = cfg.reasoning
         self.num_chains = r.num_chains
         self.gen = generator
-        self.rng = np.random.default_rng(cfg.train.seed + 7)   # picks the executed chain
-        self.steps = StepsEstimator(r.initial_steps if r.fixed_steps is None else r.fixed_steps,
-                                    r.steps_decay)
-        self.reasoner = Reasoner(policy, r.num_chains, generator, r.psrf_mode,
-                                 max(r.max_steps, r.eval_max_steps or 0, r.fixed_steps or 0))
+        self.rng = np.random.default_rng(cfg.train.seed + 7)  # picks the executed chain
+        self.steps = StepsEstimator(
+            r.initial_steps if r.fixed_steps is None else r.fixed_steps, r.steps_decay
+        )
+        self.reasoner = Reasoner(
+            policy,
+            r.num_chains,
+            generator,
+            r.psrf_mode,
+            max(r.max_steps, r.eval_max_steps or 0, r.fixed_steps or 0),
+        )
         scale = policy.action_scale
         self.memory: dict[str, Tensor] = {
-            mode: (torch.rand(r.num_chains, spec.action_dim, generator=init_generator) * 2 - 1) * scale
-            for mode in ('explore', 'eval')}
+            mode: (torch.rand(r.num_chains, spec.action_dim, generator=init_generator) * 2 - 1)
+            * scale
+            for mode in ('explore', 'eval')
+        }
         self._obs = torch.zeros(spec.obs_dim)
 
     def reset_memory(self, mode: Mode | None = None) -> None:
-        """Re-draw a memory (both if mode is None) uniformly in [−c, c]^d; used by a node's ~/reset."""
+        """Re-draw a memory (both if mode is None) uniformly in [−c, c]^d (a node's ~/reset)."""
         for m in ([mode] if mode else ['explore', 'eval']):
             u = torch.rand(self.num_chains, self.spec.action_dim, generator=self.gen)
             self.memory[m] = (u * 2 - 1) * self.policy.action_scale
 
-    def act(self, obs: np.ndarray, mode: Mode = 'explore', *, max_steps: int | None = None,
-            min_steps: int | None = None, threshold: float | None = None,
-            deadline: float | None = None) -> tuple[np.ndarray, ActInfo]:
-        """Return one action in env units and the decision's statistics.
+    def act(
+        self,
+        obs: np.ndarray,
+        mode: Mode = 'explore',
+        *,
+        max_steps: int | None = None,
+        min_steps: int | None = None,
+        threshold: float | None = None,
+        deadline: float | None = None,
+    ) -> tuple[np.ndarray, ActInfo]:
+        """
+        Return one action in env units and the decision's statistics.
 
-        ``max_steps``/``min_steps``/``threshold`` override the config for this decision (a deployment clip);
-        ``deadline`` is a ``time.perf_counter()`` instant after which the current beliefs are used.
+        ``max_steps``/``min_steps``/``threshold`` override the config for this decision (a
+        deployment clip); ``deadline`` is a ``time.perf_counter()`` instant after which the current
+        beliefs are used.
         """
         r = self.cfg.reasoning
         if max_steps is None:
@@ -65,11 +91,16 @@ class Actor:
         self._obs.copy_(torch.from_numpy(np.asarray(obs, dtype=np.float32)))
         with torch.no_grad():
             res = self.reasoner.run(
-                self._obs, self.memory[mode], max_steps=max_steps,
+                self._obs,
+                self.memory[mode],
+                max_steps=max_steps,
                 min_steps=r.min_steps if min_steps is None else min_steps,
                 min_check=self.steps.min_check,
                 threshold=r.psrf_threshold if threshold is None else threshold,
-                fixed_steps=r.fixed_steps, backtrack=r.search == 'backtrack', deadline=deadline)
+                fixed_steps=r.fixed_steps,
+                backtrack=r.search == 'backtrack',
+                deadline=deadline,
+            )
             self.memory[mode] = res.final.clone()
             if mode == 'explore' and r.fixed_steps is None:
                 self.steps.update(res.steps)
@@ -77,7 +108,11 @@ class Actor:
         return action.numpy().astype(np.float64), ActInfo(res.steps, res.psrf, res.stop)
 
     def _read_out(self, beliefs: Tensor, final: Tensor, mode: Mode) -> Tensor:
-        """Pick the executed action: a random chain's final belief, or an evaluation read-out (spec §4.3, §4.6)."""
+        """
+        Pick the executed action: a random chain's final belief, or an evaluation read-out.
+
+        Spec §4.3, §4.6.
+        """
         j = int(self.rng.integers(self.num_chains))
         how = self.cfg.reasoning.eval_action if mode == 'eval' else 'sample'
         if how == 'sample':
@@ -86,11 +121,14 @@ class Actor:
             mu, _ = self.policy(self.policy.inputs(self._obs, final[j]))
             return torch.tanh(mu) * self.policy.action_scale
         if self.critic is None:
-            raise ValueError("reasoning.eval_action='argmax_q' needs the critic; load the full checkpoint")
+            raise ValueError(
+                "reasoning.eval_action='argmax_q' needs the critic; load the full checkpoint"
+            )
         cand = beliefs.reshape(-1, beliefs.shape[-1])
         self.critic.body.ensure_projected()
-        v = penalised_value(self.critic(self._obs.expand(cand.shape[0], -1), cand),
-                            self.cfg.agent.target_penalty)
+        v = penalised_value(
+            self.critic(self._obs.expand(cand.shape[0], -1), cand), self.cfg.agent.target_penalty
+        )
         return cand[int(torch.argmax(v))].clone()
 
     def random_action(self, rng: np.random.Generator) -> np.ndarray:

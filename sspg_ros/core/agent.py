@@ -1,7 +1,8 @@
-"""The SSPG learner: critic, actor and temperature updates on top of an ``Actor`` (spec §6).
+"""
+The SSPG learner: critic, actor and temperature updates on top of an ``Actor`` (spec §6).
 
-SAC is the same class with ``agent.algo = 'sac'``: a policy π(a|s) without belief input, one reasoning step, the
-same critics, penalties, losses and schedule (spec §7).
+SAC is the same class with ``agent.algo = 'sac'``: a policy π(a|s) without belief input, one
+reasoning step, the same critics, penalties, losses and schedule (spec §7).
 """
 
 from __future__ import annotations
@@ -11,20 +12,26 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-import torch
-from torch import nn, Tensor
-
 from sspg_ros.config import Config
 from sspg_ros.core import losses
 from sspg_ros.core.actor import Actor
+from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.distributions import mixture_log_prob
 from sspg_ros.core.networks import BTPolicy, CriticEnsemble
 from sspg_ros.core.replay import Batch
-from sspg_ros.core.types import EnvSpec
+import torch
+from torch import nn, Tensor
 
-# Target entropies of the official code's main_hydra.py (spec §6.6), keyed by task family; otherwise −d.
-TARGET_ENTROPY = {'Hopper': -1.0, 'HalfCheetah': -3.0, 'Walker2d': -3.0, 'Ant': -4.0,
-                  'Humanoid': -2.0, 'InvertedPendulum': -0.05}
+# Target entropies of the official code's main_hydra.py (spec §6.6), keyed by task family;
+# otherwise −d.
+TARGET_ENTROPY = {
+    'Hopper': -1.0,
+    'HalfCheetah': -3.0,
+    'Walker2d': -3.0,
+    'Ant': -4.0,
+    'Humanoid': -2.0,
+    'InvertedPendulum': -0.05,
+}
 
 
 def default_target_entropy(task: str, action_dim: int) -> float:
@@ -35,19 +42,28 @@ def default_target_entropy(task: str, action_dim: int) -> float:
 class Chain(NamedTuple):
     """A training-time reasoning chain of L steps for a batch."""
 
-    beliefs: Tensor    # [B, L, d] b_1..b_L
-    u: Tensor          # [B, L, d] pre-tanh draws
-    mu: Tensor         # [B, L, d] component m conditioned on b_m, m = 0..L−1
-    log_std: Tensor    # [B, L, d]
+    beliefs: Tensor  # [B, L, d] b_1..b_L
+    u: Tensor  # [B, L, d] pre-tanh draws
+    mu: Tensor  # [B, L, d] component m conditioned on b_m, m = 0..L−1
+    log_std: Tensor  # [B, L, d]
 
 
-def rollout(policy: BTPolicy, s: Tensor, b0: Tensor, length: int, generator: torch.Generator,
-            live_steps: int = -1, detach_inputs: bool = False) -> Chain:
-    """Run ``length`` reparameterised BT steps from b0 at states s (spec §6.4 step 3).
+def rollout(
+    policy: BTPolicy,
+    s: Tensor,
+    b0: Tensor,
+    length: int,
+    generator: torch.Generator,
+    live_steps: int = -1,
+    detach_inputs: bool = False,
+) -> Chain:
+    """
+    Run ``length`` reparameterised BT steps from b0 at states s (spec §6.4 step 3).
 
-    Steps i < live_steps (all if live_steps < 0) use the live weights; later steps use the frozen copy, so
-    gradients reach θ only through the live steps but flow through every belief. ``detach_inputs`` cuts the
-    belief path at every step (the code's ``training_chain_backpropagation: False``).
+    Steps i < live_steps (all if live_steps < 0) use the live weights; later steps use the frozen
+    copy, so gradients reach θ only through the live steps but flow through every belief.
+    ``detach_inputs`` cuts the belief path at every step (the code's
+    ``training_chain_backpropagation: False``).
     """
     beliefs, us, mus, stds = [], [], [], []
     b, scale = b0, policy.action_scale
@@ -64,7 +80,9 @@ def rollout(policy: BTPolicy, s: Tensor, b0: Tensor, length: int, generator: tor
     return Chain(*(torch.stack(x, dim=1) for x in (beliefs, us, mus, stds)))
 
 
-def _adam(params: list[Tensor], lr: float, betas: tuple[float, float], eps: float) -> torch.optim.Adam:
+def _adam(
+    params: list[Tensor], lr: float, betas: tuple[float, float], eps: float
+) -> torch.optim.Adam:
     return torch.optim.Adam(params, lr=lr, betas=betas, eps=eps, foreach=True)
 
 
@@ -78,10 +96,16 @@ class Agent:
         self.init_gen = torch.Generator().manual_seed(seed)
         self.act_gen = torch.Generator().manual_seed(seed + 1)
         self.train_gen = torch.Generator().manual_seed(seed + 2)
-        self.policy = BTPolicy(spec.obs_dim, spec.action_scale, cfg.network, self.init_gen,
-                               belief_input=a.algo == 'sspg')
-        self.critic = CriticEnsemble(spec.obs_dim, spec.action_dim, a.num_critics, cfg.network,
-                                     self.init_gen)
+        self.policy = BTPolicy(
+            spec.obs_dim,
+            spec.action_scale,
+            cfg.network,
+            self.init_gen,
+            belief_input=a.algo == 'sspg',
+        )
+        self.critic = CriticEnsemble(
+            spec.obs_dim, spec.action_dim, a.num_critics, cfg.network, self.init_gen
+        )
         self.target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(a.init_alpha)))
         self.actor = Actor(cfg, spec, self.policy, self.act_gen, self.init_gen, self.critic)
@@ -89,33 +113,45 @@ class Agent:
         self.actor_opt = _adam(list(self.policy.parameters()), a.actor_lr, betas, a.adam_eps)
         self.critic_opt = _adam(list(self.critic.parameters()), a.critic_lr, betas, a.adam_eps)
         self.alpha_opt = _adam([self.log_alpha], a.alpha_lr, (a.alpha_beta1, 0.999), a.adam_eps)
-        self.target_entropy = (a.target_entropy if a.target_entropy is not None
-                               else default_target_entropy(spec.task, spec.action_dim))
+        self.target_entropy = (
+            a.target_entropy
+            if a.target_entropy is not None
+            else default_target_entropy(spec.task, spec.action_dim)
+        )
         self.num_updates = 0
         self._target_params = list(self.target.parameters())
         self._critic_params = list(self.critic.parameters())
 
     @property
     def alpha(self) -> Tensor:
-        """Current temperature α (no gradient)."""
+        """Return the current temperature α (no gradient)."""
         return self.log_alpha.detach().exp()
 
     def update(self, batch: Batch, update_actor: bool) -> dict[str, Tensor]:
-        """One critic step, optionally followed by actor and α steps, then Polyak (spec §6.1, §11 ordering)."""
+        """
+        One critic step, optionally followed by actor and α steps, then Polyak.
+
+        Spec §6.1, §11 ordering.
+        """
         a = self.cfg.agent
         steps = self.actor.steps
         alpha = self.alpha
         for net in (self.policy.body, self.critic.body, self.target.body):
             net.ensure_projected()
-        # §6.3 target: chain at s′ from the replay action, last belief, mixture log-density, penalised target.
+        # §6.3 target: chain at s′ from the replay action, last belief, mixture log-density,
+        # penalised target.
         with torch.no_grad():
-            chain = rollout(self.policy, batch.next_obs, batch.action, steps.target_length, self.train_gen)
+            chain = rollout(
+                self.policy, batch.next_obs, batch.action, steps.target_length, self.train_gen
+            )
             next_action = chain.beliefs[:, -1]
             if a.unbiased_logprobs and steps.target_length > 1:
                 next_logp = mixture_log_prob(chain.u, chain.mu, chain.log_std, True)[:, -1]
             else:  # only the last draw's row of the [L, L] matrix is needed
                 next_logp = mixture_log_prob(chain.u[:, -1:], chain.mu, chain.log_std)[:, 0]
-            next_v = losses.penalised_value(self.target(batch.next_obs, next_action), a.target_penalty)
+            next_v = losses.penalised_value(
+                self.target(batch.next_obs, next_action), a.target_penalty
+            )
             y = losses.td_target(batch.reward, batch.terminated, next_v, next_logp, alpha, a.gamma)
         q = self.critic(batch.obs, batch.action)
         critic_loss = losses.critic_loss(q, y)
@@ -133,15 +169,26 @@ class Agent:
         return metrics
 
     def _actor_step(self, s: Tensor, b0: Tensor, alpha: Tensor) -> dict[str, Tensor]:
-        """§6.4 actor loss through a chain with live then frozen steps; §6.6 α loss on the same log-probs."""
+        """Actor loss through live, then frozen steps (§6.4); α loss on its log-probs (§6.6)."""
         a = self.cfg.agent
         length = self.actor.steps.train_length
-        chain = rollout(self.policy, s, b0, length, self.train_gen, live_steps=a.chain_backprop,
-                        detach_inputs=a.detach_chain_inputs)
-        logp = mixture_log_prob(chain.u, chain.mu, chain.log_std, a.unbiased_logprobs and length > 1)
+        chain = rollout(
+            self.policy,
+            s,
+            b0,
+            length,
+            self.train_gen,
+            live_steps=a.chain_backprop,
+            detach_inputs=a.detach_chain_inputs,
+        )
+        logp = mixture_log_prob(
+            chain.u, chain.mu, chain.log_std, a.unbiased_logprobs and length > 1
+        )
         self.critic.body.ensure_projected()
         s_rep = s.unsqueeze(1).expand(-1, length, -1)
-        v = losses.penalised_value(self.critic(s_rep, chain.beliefs, detached=True), a.actor_penalty)
+        v = losses.penalised_value(
+            self.critic(s_rep, chain.beliefs, detached=True), a.actor_penalty
+        )
         actor_loss = losses.actor_loss(v, logp, alpha)
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
@@ -166,33 +213,50 @@ class Agent:
         for prefix, mod in (('critic', self.critic), ('target', self.target)):
             t.update({f'{prefix}.{k}': v for k, v in mod.state_dict().items()})
         t['log_alpha'] = self.log_alpha.detach().reshape(1)
-        for name, opt in (('actor_opt', self.actor_opt), ('critic_opt', self.critic_opt),
-                          ('alpha_opt', self.alpha_opt)):
+        for name, opt in (
+            ('actor_opt', self.actor_opt),
+            ('critic_opt', self.critic_opt),
+            ('alpha_opt', self.alpha_opt),
+        ):
             for i, st in opt.state_dict()['state'].items():
                 for k, v in st.items():
                     t[f'{name}.{i}.{k}'] = v.reshape(-1) if v.dim() == 0 else v
-        for name, gen in (('init_gen', self.init_gen), ('act_gen', self.act_gen),
-                          ('train_gen', self.train_gen)):
+        for name, gen in (
+            ('init_gen', self.init_gen),
+            ('act_gen', self.act_gen),
+            ('train_gen', self.train_gen),
+        ):
             t[f'rng.{name}'] = gen.get_state()
         return t
 
     def state_meta(self) -> dict:
         """JSON-safe learner state that is not a tensor."""
-        return {'num_updates': self.num_updates, 'steps': self.actor.steps.state(),
-                'alpha': float(self.alpha), 'target_entropy': self.target_entropy,
-                'actor_rng': self.actor.rng.bit_generator.state,
-                'stale': {'policy': self.policy.body.stale, 'critic': self.critic.body.stale,
-                          'target': self.target.body.stale}}
+        return {
+            'num_updates': self.num_updates,
+            'steps': self.actor.steps.state(),
+            'alpha': float(self.alpha),
+            'target_entropy': self.target_entropy,
+            'actor_rng': self.actor.rng.bit_generator.state,
+            'stale': {
+                'policy': self.policy.body.stale,
+                'critic': self.critic.body.stale,
+                'target': self.target.body.stale,
+            },
+        }
 
     def load_state(self, tensors: dict[str, Tensor], meta: dict) -> None:
-        """Restore what ``state_tensors``/``state_meta`` saved (policy weights and memories are loaded apart)."""
+        """Restore ``state_tensors``/``state_meta`` (policy and memories load apart)."""
         for prefix, mod in (('critic', self.critic), ('target', self.target)):
-            mod.load_state_dict({k[len(prefix) + 1:]: v for k, v in tensors.items()
-                                 if k.startswith(prefix + '.')})
+            mod.load_state_dict(
+                {k.split('.', 1)[1]: v for k, v in tensors.items() if k.startswith(prefix + '.')}
+            )
         with torch.no_grad():
             self.log_alpha.copy_(tensors['log_alpha'][0])
-        for name, opt in (('actor_opt', self.actor_opt), ('critic_opt', self.critic_opt),
-                          ('alpha_opt', self.alpha_opt)):
+        for name, opt in (
+            ('actor_opt', self.actor_opt),
+            ('critic_opt', self.critic_opt),
+            ('alpha_opt', self.alpha_opt),
+        ):
             sd = opt.state_dict()
             state: dict[int, dict[str, Tensor]] = {}
             for key, v in tensors.items():
@@ -201,8 +265,11 @@ class Agent:
                     state.setdefault(int(i), {})[k] = v.reshape(()) if k == 'step' else v
             sd['state'] = state
             opt.load_state_dict(sd)
-        for name, gen in (('init_gen', self.init_gen), ('act_gen', self.act_gen),
-                          ('train_gen', self.train_gen)):
+        for name, gen in (
+            ('init_gen', self.init_gen),
+            ('act_gen', self.act_gen),
+            ('train_gen', self.train_gen),
+        ):
             gen.set_state(tensors[f'rng.{name}'])
         self.num_updates = int(meta['num_updates'])
         self.actor.steps.load(meta['steps'])

@@ -1,15 +1,18 @@
-"""Checkpoints: safetensors weights plus JSON metadata; nothing is ever unpickled.
+"""
+Checkpoints: safetensors weights plus JSON metadata; nothing is ever unpickled.
 
 A checkpoint is a directory::
 
-    meta.json              format, format_version, config, spec, N̂ state, env_steps, sha256 of every file
-    policy.safetensors     BT-policy weights and SN vectors ('policy.*'), action memories ('memory.*')
-    learner.safetensors    critics, targets, optimiser states, log α, generator states   (resume only)
-    replay.safetensors     the filled replay buffer in insertion order                    (resume only)
+meta.json              format, format_version, config, spec, N̂ state, env_steps, sha256 of every
+file policy.safetensors     BT-policy weights and SN vectors ('policy.*'), action memories
+('memory.*') learner.safetensors    critics, targets, optimiser states, log α, generator states
+(resume only) replay.safetensors     the filled replay buffer in insertion order
+(resume only)
 
-The policy loads from meta.json and policy.safetensors alone. Writes go to a temporary sibling directory that
-is renamed into place, so a reader never sees a half-written checkpoint. Every file's SHA-256 is checked on load,
-and a corrupt, truncated or mismatched file is refused with a CheckpointError naming the file and the field.
+The policy loads from meta.json and policy.safetensors alone. Writes go to a temporary sibling
+directory that is renamed into place, so a reader never sees a half-written checkpoint. Every
+file's SHA-256 is checked on load, and a corrupt, truncated or mismatched file is refused with a
+CheckpointError naming the file and the field.
 """
 
 from __future__ import annotations
@@ -25,13 +28,12 @@ from typing import Any
 
 from safetensors import SafetensorError
 from safetensors.torch import load as st_load, save_file
-import torch
-from torch import Tensor
-
 from sspg_ros.config import Config, config_from_dict, ConfigError
 from sspg_ros.core.actor import Actor
+from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.networks import BTPolicy
-from sspg_ros.core.types import EnvSpec
+import torch
+from torch import Tensor
 
 FORMAT = 'sspg_ros.checkpoint'
 FORMAT_VERSION = 1
@@ -56,9 +58,13 @@ def policy_tensors(actor: Actor) -> dict[str, Tensor]:
     return t
 
 
-def save_checkpoint(path: str | Path, actor: Actor, meta_extra: dict[str, Any] | None = None,
-                    learner: dict[str, Tensor] | None = None,
-                    replay: dict[str, Tensor] | None = None) -> Path:
+def save_checkpoint(
+    path: str | Path,
+    actor: Actor,
+    meta_extra: dict[str, Any] | None = None,
+    learner: dict[str, Tensor] | None = None,
+    replay: dict[str, Tensor] | None = None,
+) -> Path:
     """Write a checkpoint directory atomically and return its path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -74,9 +80,13 @@ def save_checkpoint(path: str | Path, actor: Actor, meta_extra: dict[str, Any] |
             save_file({k: v.detach().contiguous() for k, v in tensors.items()}, str(tmp / name))
             digests[name] = _sha256(tmp / name)
         meta = {
-            'format': FORMAT, 'format_version': FORMAT_VERSION, 'created_unix': time.time(),
-            'config': actor.cfg.to_dict(), 'spec': actor.spec.to_dict(),
-            'steps': actor.steps.state(), 'actor_rng': actor.rng.bit_generator.state,
+            'format': FORMAT,
+            'format_version': FORMAT_VERSION,
+            'created_unix': time.time(),
+            'config': actor.cfg.to_dict(),
+            'spec': actor.spec.to_dict(),
+            'steps': actor.steps.state(),
+            'actor_rng': actor.rng.bit_generator.state,
             'policy_stale': actor.policy.body.stale,
             'files': {k: {'sha256': v} for k, v in digests.items()},
         }
@@ -102,7 +112,9 @@ def read_meta(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     mfile = path / 'meta.json'
     if not path.is_dir():
-        raise CheckpointError(f'checkpoint {path}: not a directory (expected meta.json + *.safetensors)')
+        raise CheckpointError(
+            f'checkpoint {path}: not a directory (expected meta.json + *.safetensors)'
+        )
     try:
         meta = json.loads(mfile.read_text())
     except FileNotFoundError:
@@ -110,11 +122,15 @@ def read_meta(path: str | Path) -> dict[str, Any]:
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise CheckpointError(f'{mfile}: not valid JSON ({e})') from None
     if not isinstance(meta, dict) or meta.get('format') != FORMAT:
-        raise CheckpointError(f'{mfile}: field "format" is {meta.get("format") if isinstance(meta, dict) else meta!r}, '
-                              f'expected {FORMAT!r}')
+        raise CheckpointError(
+            f'{mfile}: field "format" is '
+            f'{meta.get("format") if isinstance(meta, dict) else meta!r}, expected {FORMAT!r}'
+        )
     if meta.get('format_version') != FORMAT_VERSION:
-        raise CheckpointError(f'{mfile}: field "format_version" is {meta.get("format_version")!r}, '
-                              f'this sspg_ros reads {FORMAT_VERSION}')
+        raise CheckpointError(
+            f'{mfile}: field "format_version" is {meta.get("format_version")!r}, '
+            f'this sspg_ros reads {FORMAT_VERSION}'
+        )
     for field in ('config', 'spec', 'steps', 'files', 'actor_rng'):
         if field not in meta:
             raise CheckpointError(f'{mfile}: field {field!r} is missing')
@@ -139,8 +155,10 @@ def read_tensors(path: Path, name: str, meta: dict[str, Any]) -> dict[str, Tenso
     if not f.exists():
         raise CheckpointError(f'{f}: missing')
     if _sha256(f) != entry.get('sha256'):
-        raise CheckpointError(f'{f}: SHA-256 differs from meta.json field "files.{name}.sha256" '
-                              '(corrupt, truncated or from another checkpoint)')
+        raise CheckpointError(
+            f'{f}: SHA-256 differs from meta.json field "files.{name}.sha256" '
+            '(corrupt, truncated or from another checkpoint)'
+        )
     try:
         return st_load(f.read_bytes())
     except (SafetensorError, ValueError, OSError) as e:
@@ -156,8 +174,10 @@ def check_keys(f: Path, got: dict[str, Tensor], want: dict[str, Tensor]) -> None
         raise CheckpointError(f'{f}: unexpected tensor(s): {extra[:5]}')
     for k, v in want.items():
         if tuple(got[k].shape) != tuple(v.shape) or got[k].dtype != v.dtype:
-            raise CheckpointError(f'{f}: tensor {k!r} has shape {tuple(got[k].shape)} {got[k].dtype}, '
-                                  f'expected {tuple(v.shape)} {v.dtype}')
+            raise CheckpointError(
+                f'{f}: tensor {k!r} has shape {tuple(got[k].shape)} {got[k].dtype}, '
+                f'expected {tuple(v.shape)} {v.dtype}'
+            )
         if got[k].is_floating_point() and not torch.isfinite(got[k]).all():
             raise CheckpointError(f'{f}: tensor {k!r} holds non-finite values')
 
@@ -174,12 +194,14 @@ def restore_actor(actor: Actor, path: Path, meta: dict[str, Any]) -> None:
     actor.policy.body.stale = bool(meta.get('policy_stale', True))
 
 
-def load_actor(path: str | Path, expect: EnvSpec | None = None,
-               cfg_override: Config | None = None) -> tuple[Actor, dict[str, Any]]:
-    """Load an acting policy without its critics (policy node, evaluation).
+def load_actor(
+    path: str | Path, expect: EnvSpec | None = None, cfg_override: Config | None = None
+) -> tuple[Actor, dict[str, Any]]:
+    """
+    Load an acting policy without its critics (policy node, evaluation).
 
-    ``expect`` refuses a checkpoint for another task or other sizes; ``cfg_override`` replaces the stored
-    config's reasoning settings when deploying with another budget.
+    ``expect`` refuses a checkpoint for another task or other sizes; ``cfg_override`` replaces the
+    stored config's reasoning settings when deploying with another budget.
     """
     path = Path(path)
     meta = read_meta(path)
@@ -189,11 +211,14 @@ def load_actor(path: str | Path, expect: EnvSpec | None = None,
         for field in ('obs_dim', 'action_low', 'action_high'):
             if getattr(expect, field) != getattr(spec, field):
                 raise CheckpointError(
-                    f'{path / "meta.json"}: field "spec.{field}" is {getattr(spec, field)}, but the task '
-                    f'{expect.task} has {getattr(expect, field)} (checkpoint trained on {spec.task})')
+                    f'{path / "meta.json"}: field "spec.{field}" is {getattr(spec, field)}, '
+                    f'but the task {expect.task} has {getattr(expect, field)} '
+                    f'(checkpoint trained on {spec.task})'
+                )
     gen = torch.Generator().manual_seed(cfg.train.seed)
-    policy = BTPolicy(spec.obs_dim, spec.action_scale, cfg.network, gen,
-                      belief_input=cfg.agent.algo == 'sspg')
+    policy = BTPolicy(
+        spec.obs_dim, spec.action_scale, cfg.network, gen, belief_input=cfg.agent.algo == 'sspg'
+    )
     actor = Actor(cfg, spec, policy, torch.Generator().manual_seed(cfg.train.seed + 1), gen)
     restore_actor(actor, path, meta)
     return actor, meta

@@ -1,7 +1,9 @@
-"""Tanh-Gaussian log-densities and the SS-policy mixture estimate (spec §2.3, §6.5).
+"""
+Tanh-Gaussian log-densities and the SS-policy mixture estimate (spec §2.3, §6.5).
 
-All log-densities are in tanh space, not corrected for the action scale c (``correct_logprob_for_action_scale:
-false``): the per-task target entropies are calibrated against that.
+All log-densities are in tanh space, not corrected for the action scale c
+(``correct_logprob_for_action_scale: false``): the per-task target entropies are calibrated against
+that.
 """
 
 from __future__ import annotations
@@ -33,18 +35,22 @@ def tanh_gaussian_log_prob(u: Tensor, mu: Tensor, log_std: Tensor) -> Tensor:
 
 
 def mixture_log_prob(u: Tensor, mu: Tensor, log_std: Tensor, unbiased: bool = False) -> Tensor:
-    """Mixture estimate of log π^s for each draw of a chain (spec §6.5).
+    """
+    Mixture estimate of log π^s for each draw of a chain (spec §6.5).
 
-    u: [B, N, d] pre-tanh draws (draw n generated belief b_{n+1}); mu, log_std: [B, L, d], component m being
-    the BT distribution conditioned on belief b_m (b_0 = chain start). Returns [B, N]:
-    logsumexp_m log N(u_n; μ_m, σ_m) − log L − log|tanh'(u_n)|. With ``unbiased`` the generating component
-    (m = n, requires N = L) is masked out and the mean is over L − 1 components.
+    u: [B, N, d] pre-tanh draws (draw n generated belief b_{n+1}); mu, log_std: [B, L, d],
+    component m being the BT distribution conditioned on belief b_m (b_0 = chain start). Returns
+    [B, N]: logsumexp_m log N(u_n; μ_m, σ_m) − log L − log|tanh'(u_n)|. With ``unbiased`` the
+    generating component (m = n, requires N = L) is masked out and the mean is over L − 1
+    components.
     """
     length = mu.shape[-2]
     dens = gaussian_log_prob(u.unsqueeze(-2), mu.unsqueeze(-3), log_std.unsqueeze(-3))  # [B, N, L]
     if unbiased:
         if length < 2 or u.shape[-2] != length:
-            raise ValueError(f'unbiased mixture log-prob needs N = L >= 2, got N={u.shape[-2]}, L={length}')
+            raise ValueError(
+                f'unbiased mixture log-prob needs N = L >= 2, got N={u.shape[-2]}, L={length}'
+            )
         eye = torch.eye(length, dtype=torch.bool, device=u.device)
         dens = dens.masked_fill(eye, float('-inf'))
         length -= 1

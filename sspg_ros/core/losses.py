@@ -9,7 +9,10 @@ from torch import Tensor
 
 
 def uncertainty(q: Tensor) -> Tensor:
-    """U = mean absolute pairwise difference over ordered member pairs, [..., K] → [...] (spec §3.3).
+    """
+    U = mean absolute pairwise difference over ordered member pairs, [..., K] → [...].
+
+    Spec §3.3.
 
     Not a standard deviation. K = 1 has no pairs: U = 0 (a single critic uses plain Q, spec §9).
     """
@@ -25,9 +28,19 @@ def penalised_value(q: Tensor, beta: float) -> Tensor:
     return q.mean(-1) - beta * uncertainty(q)
 
 
-def td_target(reward: Tensor, terminated: Tensor, next_value: Tensor, next_log_prob: Tensor,
-              alpha: Tensor | float, gamma: float) -> Tensor:
-    """y = r + γ(1 − terminated)(V(s′, a′) − α log π̂(a′|s′)); truncation is bootstrapped (spec §6.2)."""
+def td_target(
+    reward: Tensor,
+    terminated: Tensor,
+    next_value: Tensor,
+    next_log_prob: Tensor,
+    alpha: Tensor | float,
+    gamma: float,
+) -> Tensor:
+    """
+    Return y = r + γ(1 − terminated)(V(s′, a′) − α log π̂(a′|s′)); truncation is bootstrapped.
+
+    Spec §6.2.
+    """
     return reward + gamma * (1.0 - terminated) * (next_value - alpha * next_log_prob)
 
 

@@ -1,12 +1,16 @@
-"""Networks: a vectorised 'modern' residual MLP, the BT-policy and the critic ensemble (spec §2, §3).
+"""
+Networks: a vectorised 'modern' residual MLP, the BT-policy and the critic ensemble.
 
-Every dense layer is stored as an ensemble member stack ``W: [K, in, out]``, ``b: [K, 1, out]``; the BT-policy is
-the K = 1 case and runs as plain 2-D matrix products. Spectral normalisation follows the official code (spec §2.2):
-one power-iteration step with a persistent vector u, then the stored kernel itself is divided by σ_max, so no
-gradient flows through σ. The code projects on every layer call; here a network is projected once before each use
-that follows a change of its weights (``ensure_projected``), because re-projecting an already projected kernel
-with a converged u is the identity up to power-iteration error, and projecting between the live and frozen passes
-of one actor chain would break autograd (spec §11, "Frozen copy").
+Spec §2, §3.
+
+Every dense layer is stored as an ensemble member stack ``W: [K, in, out]``, ``b: [K, 1, out]``;
+the BT-policy is the K = 1 case and runs as plain 2-D matrix products. Spectral normalisation
+follows the official code (spec §2.2): one power-iteration step with a persistent vector u, then
+the stored kernel itself is divided by σ_max, so no gradient flows through σ. The code projects on
+every layer call; here a network is projected once before each use that follows a change of its
+weights (``ensure_projected``), because re-projecting an already projected kernel with a converged
+u is the identity up to power-iteration error, and projecting between the live and frozen passes of
+one actor chain would break autograd (spec §11, "Frozen copy").
 """
 
 from __future__ import annotations
@@ -14,11 +18,10 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
+from sspg_ros.config import NetworkConfig
 import torch
 from torch import nn, Tensor
 import torch.nn.functional as F
-
-from sspg_ros.config import NetworkConfig
 
 SQRT2 = math.sqrt(2.0)
 
@@ -33,15 +36,23 @@ def _dense(x: Tensor, w: Tensor, b: Tensor) -> Tensor:
 
 
 class MLPEnsemble(nn.Module):
-    """K independent MLPs evaluated as one batched computation.
+    """
+    K independent MLPs evaluated as one batched computation.
 
-    arch 'modern' (spec §2.2): Dense-ReLU, ``num_blocks`` residual blocks x + SN(ReLU(SN(LN(x)))), Dense.
-    arch 'mlp': ``num_blocks`` Dense-ReLU hidden layers, Dense. Orthogonal init (gain √2, last layer 0.01·√2),
-    zero biases, each member orthogonalised separately (spec §3.1 allows either).
+    arch 'modern' (spec §2.2): Dense-ReLU, ``num_blocks`` residual blocks x + SN(ReLU(SN(LN(x)))),
+    Dense. arch 'mlp': ``num_blocks`` Dense-ReLU hidden layers, Dense. Orthogonal init (gain √2,
+    last layer 0.01·√2), zero biases, each member orthogonalised separately (spec §3.1 allows
+    either).
     """
 
-    def __init__(self, in_dim: int, out_dim: int, members: int, cfg: NetworkConfig,
-                 generator: torch.Generator) -> None:
+    def __init__(
+        self,
+        in_dim: int,
+        out_dim: int,
+        members: int,
+        cfg: NetworkConfig,
+        generator: torch.Generator,
+    ) -> None:
         super().__init__()
         self.members, self.arch, self.eps = members, cfg.arch, cfg.layer_norm_eps
         h = cfg.hidden_dim
@@ -72,23 +83,29 @@ class MLPEnsemble(nn.Module):
             self.register_buffer(f'sn_u{j}', u)
         self.stale = bool(self.sn_index)
 
-    def params(self, detached: bool = False) -> tuple[list[Tensor], list[Tensor], list[Tensor], list[Tensor]]:
-        """Return (weights, biases, ln_gamma, ln_beta), optionally detached (the frozen copy, spec §2.4)."""
+    def params(
+        self, detached: bool = False
+    ) -> tuple[list[Tensor], list[Tensor], list[Tensor], list[Tensor]]:
+        """Return (weights, biases, ln_gamma, ln_beta); detached: the frozen copy (spec §2.4)."""
         groups = (list(self.weight), list(self.bias), list(self.ln_gamma), list(self.ln_beta))
         if detached:
             return tuple([p.detach() for p in g] for g in groups)  # type: ignore[return-value]
         return groups
 
     def forward(self, x: Tensor, detached: bool = False) -> Tensor:
-        """Evaluate all members; ``detached`` uses the frozen copy (gradients reach inputs only)."""
+        """Evaluate all members; ``detached`` uses the frozen copy (grads reach inputs only)."""
         ws, bs, gs, betas = self.params(detached)
         h = F.relu(_dense(x, ws[0], bs[0]))
         if self.arch == 'modern':
             for i in range(len(gs)):
                 z = F.layer_norm(h, h.shape[-1:], eps=self.eps)
-                z = z * (gs[i][0] if h.dim() == 2 else gs[i]) + (betas[i][0] if h.dim() == 2 else betas[i])
+                z = z * (gs[i][0] if h.dim() == 2 else gs[i]) + (
+                    betas[i][0] if h.dim() == 2 else betas[i]
+                )
                 z = F.relu(_dense(z, ws[1 + 2 * i], bs[1 + 2 * i]))
-                h = h + _dense(z, ws[2 + 2 * i], bs[2 + 2 * i])  # identity skip, no ReLU after the add
+                h = h + _dense(
+                    z, ws[2 + 2 * i], bs[2 + 2 * i]
+                )  # identity skip, no ReLU after the add
         else:
             for i in range(1, len(ws) - 1):
                 h = F.relu(_dense(h, ws[i], bs[i]))
@@ -96,13 +113,17 @@ class MLPEnsemble(nn.Module):
 
     @torch.no_grad()
     def project_(self) -> None:
-        """One power iteration per spectrally normalised kernel, then W ← W / σ_max in place (spec §2.2)."""
+        """
+        One power iteration per spectrally normalised kernel, then W ← W / σ_max in place.
+
+        Spec §2.2.
+        """
         for j, i in enumerate(self.sn_index):
             w = self.weight[i]
-            u = getattr(self, f'sn_u{j}')                                   # [K, 1, out]
+            u = getattr(self, f'sn_u{j}')  # [K, 1, out]
             v = F.normalize(torch.bmm(u, w.transpose(1, 2)), dim=-1, eps=1e-12)  # [K, 1, in]
-            u_new = F.normalize(torch.bmm(v, w), dim=-1, eps=1e-12)         # [K, 1, out]
-            sigma = torch.bmm(torch.bmm(v, w), u_new.transpose(1, 2))       # [K, 1, 1]
+            u_new = F.normalize(torch.bmm(v, w), dim=-1, eps=1e-12)  # [K, 1, out]
+            sigma = torch.bmm(torch.bmm(v, w), u_new.transpose(1, 2))  # [K, 1, 1]
             u.copy_(u_new)
             w.div_(sigma)
         self.stale = False
@@ -126,14 +147,24 @@ def _orthogonal_(w: Tensor, gain: float, generator: torch.Generator) -> None:
 
 
 class BTPolicy(nn.Module):
-    """Belief-transition policy g_θ(s, b) → (μ, log σ) of a tanh-Gaussian over the next belief (spec §2).
+    """
+    Belief-transition policy g_θ(s, b) → (μ, log σ) of a tanh-Gaussian over the next belief.
 
-    Input is concat(s, b) with b in env units (raw observation, no normalisation). With ``belief_input`` False
-    the network sees s only: the SAC policy π(a|s) on the same plumbing (spec §7).
+    Spec §2.
+
+    Input is concat(s, b) with b in env units (raw observation, no normalisation). With
+    ``belief_input`` False the network sees s only: the SAC policy π(a|s) on the same plumbing
+    (spec §7).
     """
 
-    def __init__(self, obs_dim: int, action_scale: Sequence[float], cfg: NetworkConfig,
-                 generator: torch.Generator, belief_input: bool = True) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        action_scale: Sequence[float],
+        cfg: NetworkConfig,
+        generator: torch.Generator,
+        belief_input: bool = True,
+    ) -> None:
         super().__init__()
         self.obs_dim, self.action_dim = obs_dim, len(action_scale)
         self.belief_input = belief_input
@@ -142,7 +173,7 @@ class BTPolicy(nn.Module):
         self.body = MLPEnsemble(in_dim, 2 * self.action_dim, 1, cfg, generator)
 
     def forward(self, x: Tensor, detached: bool = False) -> tuple[Tensor, Tensor]:
-        """Map [..., in_dim] inputs (concat(s, b) or s) to pre-tanh mean and log-std, each [..., d]."""
+        """Map [..., in_dim] inputs (concat(s, b) or s) to pre-tanh mean and log-std [..., d]."""
         lead = x.shape[:-1]
         out = self.body(x.reshape(-1, x.shape[-1]), detached)
         mu, raw = out.reshape(*lead, -1).chunk(2, dim=-1)
@@ -157,15 +188,21 @@ LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
 
 
 def log_std_from_raw(raw: Tensor) -> Tensor:
-    """log σ = LOG_MIN + (tanh(r) + 1)/2 · (LOG_MAX − LOG_MIN) (spec §2.3)."""
+    """Map raw outputs to log σ = LOG_MIN + (tanh(r) + 1)/2 · (LOG_MAX − LOG_MIN) (spec §2.3)."""
     return LOG_STD_MIN + 0.5 * (torch.tanh(raw) + 1.0) * (LOG_STD_MAX - LOG_STD_MIN)
 
 
 class CriticEnsemble(nn.Module):
     """K critics Q_k(s, a) as one vectorised 'modern' MLP (spec §3.1); returns [..., K]."""
 
-    def __init__(self, obs_dim: int, action_dim: int, members: int, cfg: NetworkConfig,
-                 generator: torch.Generator) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        members: int,
+        cfg: NetworkConfig,
+        generator: torch.Generator,
+    ) -> None:
         super().__init__()
         self.members = members
         self.body = MLPEnsemble(obs_dim + action_dim, 1, members, cfg, generator)
@@ -174,7 +211,7 @@ class CriticEnsemble(nn.Module):
         """Evaluate every member at (s, a); leading batch dims are flattened and restored."""
         x = torch.cat([s, a], dim=-1)
         lead = x.shape[:-1]
-        q = self.body(x.reshape(-1, x.shape[-1]), detached)   # [K, B, 1] or [B, 1] when K = 1
+        q = self.body(x.reshape(-1, x.shape[-1]), detached)  # [K, B, 1] or [B, 1] when K = 1
         q = q.squeeze(-1)
         q = q.unsqueeze(-1) if self.members == 1 else q.transpose(0, 1)
         return q.reshape(*lead, self.members)

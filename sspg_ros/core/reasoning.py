@@ -1,7 +1,11 @@
-"""Serial Markov chain reasoning when acting: the PSRF, the running mean N̂, and the chain loop (spec §4, §5).
+"""
+Serial Markov chain reasoning when acting: the PSRF, the running mean N̂, and the chain loop.
 
-The statistics run in float64 NumPy on the d × d scale (d = action dimension), which is tiny next to the
-[64, dim s + d] forward passes they gate; running sums make each PSRF check O(M d²) (architecture.md budget).
+Spec §4, §5.
+
+The statistics run in float64 NumPy on the d × d scale (d = action dimension), which is tiny next
+to the [64, dim s + d] forward passes they gate; running sums make each PSRF check O(M d²)
+(architecture.md budget).
 """
 
 from __future__ import annotations
@@ -12,25 +16,29 @@ import time
 from typing import Literal
 
 import numpy as np
+from sspg_ros.core.networks import BTPolicy
 import torch
 from torch import Tensor
 
-from sspg_ros.core.networks import BTPolicy
-
-# TF's pinv default cut-off: 10 · max(rows, cols) · eps(float32), relative to the largest singular value.
+# TF's pinv default cut-off: 10 · max(rows, cols) · eps(float32), relative to the largest singular
+# value.
 _F32_EPS = float(np.finfo(np.float32).eps)
 
 
 def _lambda_max(w: np.ndarray, b: np.ndarray, mode: str) -> float:
-    """Largest eigenvalue of W⁺B̃ as the code computes it, or the exact generalised one (spec §5.1)."""
+    """
+    Largest eigenvalue of W⁺B̃ as the code computes it, or the exact generalised one.
+
+    Spec §5.1.
+    """
     d = w.shape[0]
     if not (np.isfinite(w).all() and np.isfinite(b).all()):
         return math.nan
     try:
         if mode == 'symmetrised':
-            c = np.linalg.pinv(w, rcond=10.0 * d * _F32_EPS) @ b        # steps 4–5: C = W⁺B̃, symmetrise
+            c = np.linalg.pinv(w, rcond=10.0 * d * _F32_EPS) @ b  # steps 4–5: C = W⁺B̃, symmetrise
             return float(np.linalg.eigvalsh(0.5 * (c + c.T))[-1])
-        evals, evecs = np.linalg.eigh(0.5 * (w + w.T))                   # exact: λ_max(W^-1/2 B̃ W^-1/2)
+        evals, evecs = np.linalg.eigh(0.5 * (w + w.T))  # exact: λ_max(W^-1/2 B̃ W^-1/2)
         keep = evals > 10.0 * d * _F32_EPS * max(evals[-1], 0.0)
         if not keep.any():
             return math.nan
@@ -40,12 +48,15 @@ def _lambda_max(w: np.ndarray, b: np.ndarray, mode: str) -> float:
         return math.nan
 
 
-def psrf(chains: np.ndarray | Tensor, mode: Literal['symmetrised', 'exact'] = 'symmetrised') -> float:
-    """Multivariate potential scale reduction factor of chains shaped [M, n, d] (spec §5.1).
+def psrf(
+    chains: np.ndarray | Tensor, mode: Literal['symmetrised', 'exact'] = 'symmetrised'
+) -> float:
+    """
+    Multivariate potential scale reduction factor of chains shaped [M, n, d] (spec §5.1).
 
-    No burn-in, splitting or thinning. R = sqrt((n−1)/n + λ) with λ from the symmetrised product W⁺B̃ (the
-    official code) or, with mode='exact', the generalised eigenvalue. NaN when undefined (a non-finite input
-    or a W with no positive part); NaN never counts as converged.
+    No burn-in, splitting or thinning. R = sqrt((n−1)/n + λ) with λ from the symmetrised product
+    W⁺B̃ (the official code) or, with mode='exact', the generalised eigenvalue. NaN when undefined
+    (a non-finite input or a W with no positive part); NaN never counts as converged.
     """
     x = chains.detach().cpu().numpy() if isinstance(chains, Tensor) else np.asarray(chains)
     if x.ndim != 3:
@@ -54,11 +65,11 @@ def psrf(chains: np.ndarray | Tensor, mode: Literal['symmetrised', 'exact'] = 's
     if m < 2 or n < 2:
         raise ValueError(f'psrf needs M >= 2 chains and n >= 2 steps, got M={m}, n={n}')
     x = x.astype(np.float64)
-    means = x.mean(1)                                                # [M, d]
+    means = x.mean(1)  # [M, d]
     dev = x - means[:, None]
-    w = np.einsum('mti,mtj->ij', dev, dev) / (m * (n - 1))           # within-chain
+    w = np.einsum('mti,mtj->ij', dev, dev) / (m * (n - 1))  # within-chain
     dm = means - means.mean(0)
-    b = dm.T @ dm / (m - 1)                                          # between-chain (B/n)
+    b = dm.T @ dm / (m - 1)  # between-chain (B/n)
     return _psrf_from(w, b, n, mode)
 
 
@@ -69,12 +80,12 @@ def _psrf_from(w: np.ndarray, b: np.ndarray, n: int, mode: str) -> float:
 
 
 class PSRFAccumulator:
-    """Running sums of a growing set of M chains, giving the PSRF of the prefix so far in O(M d²)."""
+    """Running sums of a growing set of M chains, giving the PSRF so far in O(M d²)."""
 
     def __init__(self, num_chains: int, dim: int, mode: str = 'symmetrised') -> None:
         self.m, self.mode = num_chains, mode
-        self.s1 = np.zeros((num_chains, dim))        # Σ_t x_{m,t}
-        self.s2 = np.zeros((dim, dim))               # Σ_{m,t} x xᵀ
+        self.s1 = np.zeros((num_chains, dim))  # Σ_t x_{m,t}
+        self.s2 = np.zeros((dim, dim))  # Σ_{m,t} x xᵀ
         self.n = 0
 
     def reset(self) -> None:
@@ -105,7 +116,7 @@ class StepsEstimator:
 
     def __init__(self, initial: float = 4.0, decay: float = 0.99) -> None:
         self.mean, self.decay = float(initial), float(decay)
-        self.min_check = 0                                   # N_min starts at 0 (spec §4.5)
+        self.min_check = 0  # N_min starts at 0 (spec §4.5)
         self.train_length = self.target_length = max(1, math.ceil(initial))
 
     def update(self, k: int) -> None:
@@ -129,21 +140,28 @@ class StepsEstimator:
 class ReasoningResult:
     """One decision's chains and how reasoning stopped."""
 
-    beliefs: Tensor        # [k, M, d] every belief visited (initial memory excluded)
-    final: Tensor          # [M, d] beliefs at the reported step: the new memory
-    steps: int             # k, BT-policy applications reported
-    psrf: float            # PSRF at exit, NaN if never evaluated
-    stop: str              # 'converged' | 'max_steps' | 'deadline' | 'fixed'
+    beliefs: Tensor  # [k, M, d] every belief visited (initial memory excluded)
+    final: Tensor  # [M, d] beliefs at the reported step: the new memory
+    steps: int  # k, BT-policy applications reported
+    psrf: float  # PSRF at exit, NaN if never evaluated
+    stop: str  # 'converged' | 'max_steps' | 'deadline' | 'fixed'
 
 
 class Reasoner:
-    """Runs M chains of the BT-policy from a memory until the PSRF says they mixed (spec §4.2).
+    """
+    Runs M chains of the BT-policy from a memory until the PSRF says they mixed (spec §4.2).
 
     Buffers are preallocated; one decision costs k batched forward passes plus the PSRF checks.
     """
 
-    def __init__(self, policy: BTPolicy, num_chains: int, generator: torch.Generator,
-                 psrf_mode: str = 'symmetrised', max_steps: int = 16) -> None:
+    def __init__(
+        self,
+        policy: BTPolicy,
+        num_chains: int,
+        generator: torch.Generator,
+        psrf_mode: str = 'symmetrised',
+        max_steps: int = 16,
+    ) -> None:
         self.policy, self.m, self.gen = policy, num_chains, generator
         d, n = policy.action_dim, policy.obs_dim
         self.inp = torch.zeros(num_chains, n + (d if policy.belief_input else 0))
@@ -157,14 +175,26 @@ class Reasoner:
             self.beliefs = torch.zeros(steps, *self.beliefs.shape[1:])
 
     @torch.no_grad()
-    def run(self, obs: Tensor, memory: Tensor, *, max_steps: int, min_steps: int = 2,
-            min_check: int = 0, threshold: float = 1.1, fixed_steps: int | None = None,
-            backtrack: bool = False, deadline: float | None = None) -> ReasoningResult:
-        """Reason from ``memory`` [M, d] at observation ``obs`` [dim s].
+    def run(
+        self,
+        obs: Tensor,
+        memory: Tensor,
+        *,
+        max_steps: int,
+        min_steps: int = 2,
+        min_check: int = 0,
+        threshold: float = 1.1,
+        fixed_steps: int | None = None,
+        backtrack: bool = False,
+        deadline: float | None = None,
+    ) -> ReasoningResult:
+        """
+        Reason from ``memory`` [M, d] at observation ``obs`` [dim s].
 
-        The PSRF is checked at step k once k >= max(min_steps, min_check, 2) and stops the loop when below
-        ``threshold``; the loop also stops at ``max_steps``, after ``fixed_steps`` exactly, or once
-        ``time.perf_counter()`` passes ``deadline`` (anytime reasoning: the current beliefs are used).
+        The PSRF is checked at step k once k >= max(min_steps, min_check, 2) and stops the loop
+        when below ``threshold``; the loop also stops at ``max_steps``, after ``fixed_steps``
+        exactly, or once ``time.perf_counter()`` passes ``deadline`` (anytime reasoning: the
+        current beliefs are used).
         """
         pol = self.policy
         pol.body.ensure_projected()
@@ -201,9 +231,13 @@ class Reasoner:
         return ReasoningResult(self.beliefs[:k], self.beliefs[k - 1], k, r, stop)
 
     def _backtrack(self, k: int, threshold: float, r: float) -> tuple[int, float]:
-        """Paper App. B: from a first check that passed, go back to the shortest passing prefix (spec §5.4)."""
+        """
+        Paper App. B: from a first check that passed, go back to the shortest passing prefix.
+
+        Spec §5.4.
+        """
         while k > 2:
-            r_prev = psrf(self.beliefs[:k - 1].transpose(0, 1), self.mode)
+            r_prev = psrf(self.beliefs[: k - 1].transpose(0, 1), self.mode)
             if not r_prev < threshold:
                 break
             k, r = k - 1, r_prev

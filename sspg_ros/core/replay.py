@@ -12,19 +12,19 @@ from torch import Tensor
 class Batch(NamedTuple):
     """A minibatch of transitions as float32 tensors."""
 
-    obs: Tensor          # [B, n]
-    action: Tensor       # [B, d] executed action, env units
-    reward: Tensor       # [B]
-    next_obs: Tensor     # [B, n]
-    terminated: Tensor   # [B] 1.0 where the MDP ended (no bootstrap)
-    truncated: Tensor    # [B] 1.0 where a time limit cut the episode (bootstrapped)
+    obs: Tensor  # [B, n]
+    action: Tensor  # [B, d] executed action, env units
+    reward: Tensor  # [B]
+    next_obs: Tensor  # [B, n]
+    terminated: Tensor  # [B] 1.0 where the MDP ended (no bootstrap)
+    truncated: Tensor  # [B] 1.0 where a time limit cut the episode (bootstrapped)
 
 
 FIELDS = ('obs', 'action', 'reward', 'next_obs', 'terminated', 'truncated')
 
 
 class ReplayBuffer:
-    """Preallocated ring buffer; ``sample`` draws uniformly with replacement from a seeded generator."""
+    """Preallocated ring buffer; ``sample`` draws uniformly with replacement (seeded)."""
 
     def __init__(self, capacity: int, obs_dim: int, action_dim: int) -> None:
         self.capacity, self.size, self.pos = capacity, 0, 0
@@ -41,8 +41,15 @@ class ReplayBuffer:
         """Return the number of stored transitions."""
         return self.size
 
-    def add(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray,
-            terminated: bool, truncated: bool) -> None:
+    def add(
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        reward: float,
+        next_obs: np.ndarray,
+        terminated: bool,
+        truncated: bool,
+    ) -> None:
         """Store one transition, overwriting the oldest once full."""
         i = self.pos
         d = self.data
@@ -63,19 +70,29 @@ class ReplayBuffer:
         return Batch(*(torch.from_numpy(self.data[k][idx]) for k in FIELDS))
 
     def state_tensors(self) -> dict[str, Tensor]:
-        """Filled part of the buffer, in insertion order, for a checkpoint."""
-        order = np.arange(self.size) if self.size < self.capacity else \
-            (np.arange(self.capacity) + self.pos) % self.capacity
-        return {f'replay.{k}': torch.from_numpy(np.ascontiguousarray(v[order])) for k, v in self.data.items()}
+        """Return the filled part of the buffer in insertion order (for a checkpoint)."""
+        order = (
+            np.arange(self.size)
+            if self.size < self.capacity
+            else (np.arange(self.capacity) + self.pos) % self.capacity
+        )
+        return {
+            f'replay.{k}': torch.from_numpy(np.ascontiguousarray(v[order]))
+            for k, v in self.data.items()
+        }
 
     def load_tensors(self, tensors: dict[str, Tensor]) -> None:
         """Restore from ``state_tensors`` output (insertion order)."""
         n = tensors['replay.reward'].shape[0]
         if n > self.capacity:
-            raise ValueError(f'checkpoint replay holds {n} transitions, more than capacity {self.capacity}')
+            raise ValueError(
+                f'checkpoint replay holds {n} transitions, more than capacity {self.capacity}'
+            )
         for k, v in self.data.items():
             t = tensors[f'replay.{k}'].numpy()
             if t.shape[1:] != v.shape[1:]:
-                raise ValueError(f'replay field {k}: checkpoint shape {t.shape[1:]} != buffer {v.shape[1:]}')
+                raise ValueError(
+                    f'replay field {k}: checkpoint shape {t.shape[1:]} != buffer {v.shape[1:]}'
+                )
             v[:n] = t
         self.size, self.pos = n, n % self.capacity

@@ -1,9 +1,10 @@
-"""Positional bandits (paper App. C.3), reconstructed as spec §9 suggests: a project choice.
+"""
+Positional bandits (paper App. C.3), reconstructed as spec §9 suggests: a project choice.
 
-The paper publishes no goal coordinates, bounds or reward scale. Here: the observation is a constant [0.0];
-actions are positions in [−1, 1]^D; goals lie on a circle of radius 0.5 at equal angles starting at angle 0
-(D = 2) or at ±0.5 (D = 1, two goals); the reward is r(a) = −min_g ‖a − g‖₂; every episode is one step and
-ends in a termination, so the TD target is the reward alone.
+The paper publishes no goal coordinates, bounds or reward scale. Here: the observation is a
+constant [0.0]; actions are positions in [−1, 1]^D; goals lie on a circle of radius 0.5 at equal
+angles starting at angle 0 (D = 2) or at ±0.5 (D = 1, two goals); the reward is r(a) = −min_g ‖a −
+g‖₂; every episode is one step and ends in a termination, so the TD target is the reward alone.
 """
 
 from __future__ import annotations
@@ -13,8 +14,7 @@ import re
 from typing import Any
 
 import numpy as np
-
-from sspg_ros.core.types import EnvSpec
+from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.envs.base import Env, UnknownTaskError
 
 
@@ -25,13 +25,15 @@ def goal_positions(num_goals: int, dim: int, radius: float = 0.5) -> np.ndarray:
             raise UnknownTaskError(f'1-D positional bandit has 2 goals, got {num_goals}')
         return np.array([[-radius], [radius]])
     if dim != 2 or num_goals < 1:
-        raise UnknownTaskError(f'positional bandit with {num_goals} goals in {dim}-D is not defined')
+        raise UnknownTaskError(
+            f'positional bandit with {num_goals} goals in {dim}-D is not defined'
+        )
     ang = 2 * math.pi * np.arange(num_goals) / num_goals
     return radius * np.stack([np.cos(ang), np.sin(ang)], axis=1)
 
 
 class PositionalBandit(Env):
-    """Single-step task whose action is a position; reward is minus the distance to the nearest goal."""
+    """Single-step task: the action is a position, the reward minus its nearest-goal distance."""
 
     ID = re.compile(r'^bandit-(\d+)goal-(\d)d$')
 
@@ -48,7 +50,7 @@ class PositionalBandit(Env):
         return cls(int(m.group(1)), int(m.group(2)))
 
     def reward(self, actions: np.ndarray) -> np.ndarray:
-        """r for actions [..., D]."""
+        """Return r for actions [..., D]."""
         dist = np.linalg.norm(np.asarray(actions)[..., None, :] - self.goals, axis=-1)
         return -dist.min(-1)
 
@@ -67,7 +69,7 @@ class PositionalBandit(Env):
         return np.zeros(1), float(self.reward(a)), True, False
 
     def rng_state(self) -> Any:
-        """The bandit is deterministic."""
+        """Return None: the bandit is deterministic."""
         return None
 
     def set_rng_state(self, state: Any) -> None:

@@ -6,8 +6,7 @@ import abc
 from typing import Any
 
 import numpy as np
-
-from sspg_ros.core.types import EnvSpec
+from sspg_ros.core.contracts import EnvSpec
 
 
 class EnvError(RuntimeError):
@@ -49,15 +48,19 @@ class Env(abc.ABC):
         """Release simulator resources."""
 
     def checked(self, obs: np.ndarray, reward: float, where: str) -> tuple[np.ndarray, float]:
-        """Refuse a non-finite or mis-shaped observation or reward, naming task, field and value."""
+        """Refuse a non-finite or mis-shaped observation or reward, naming the field."""
         obs = np.asarray(obs, dtype=np.float64).reshape(-1)
         if obs.shape[0] != self.spec.obs_dim:
-            raise EnvError(f'{self.spec.task} {where}: observation has {obs.shape[0]} values, '
-                           f'expected {self.spec.obs_dim}')
+            raise EnvError(
+                f'{self.spec.task} {where}: observation has {obs.shape[0]} values, '
+                f'expected {self.spec.obs_dim}'
+            )
         if not np.isfinite(obs).all():
             bad = np.flatnonzero(~np.isfinite(obs))
-            raise EnvError(f'{self.spec.task} {where}: observation[{int(bad[0])}] = {obs[bad[0]]} '
-                           '(non-finite)')
+            raise EnvError(
+                f'{self.spec.task} {where}: observation[{int(bad[0])}] = {obs[bad[0]]} '
+                '(non-finite)'
+            )
         if not np.isfinite(reward):
             raise EnvError(f'{self.spec.task} {where}: reward = {reward} (non-finite)')
         return obs, float(reward)

@@ -5,17 +5,17 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-
-from sspg_ros.core.types import EnvSpec
+from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.envs.base import Env, UnknownTaskError
 
 
 class DMCEnv(Env):
-    """``dmc:<domain>-<task>``; a step that ends with discount 0 is a termination, else a truncation."""
+    """Task ``dmc:<domain>-<task>``: discount 0 at the end is a termination, else a truncation."""
 
     def __init__(self, task: str, max_episode_steps: int = 1000, seed: int | None = None) -> None:
         from dm_control import suite
-        name = task[len('dmc:'):]
+
+        name = task[4:]
         domain, _, task_name = name.partition('-')
         if (domain, task_name.replace('-', '_')) not in suite.ALL_TASKS:
             examples = ', '.join(f'dmc:{d}-{t}' for d, t in list(suite.BENCHMARKING)[:5])
@@ -24,14 +24,17 @@ class DMCEnv(Env):
         self.max_episode_steps = max_episode_steps
         obs_dim = sum(int(np.prod(v.shape)) for v in self.env.observation_spec().values())
         a = self.env.action_spec()
-        self.spec = EnvSpec(task, obs_dim, tuple(float(x) for x in a.minimum),
-                            tuple(float(x) for x in a.maximum))
+        self.spec = EnvSpec(
+            task, obs_dim, tuple(float(x) for x in a.minimum), tuple(float(x) for x in a.maximum)
+        )
         self.spec.validate()
         self.control_period = float(self.env.control_timestep())
         self._t = 0
 
     def _flat(self, ts: Any) -> np.ndarray:
-        return np.concatenate([np.asarray(v, dtype=np.float64).reshape(-1) for v in ts.observation.values()])
+        return np.concatenate(
+            [np.asarray(v, dtype=np.float64).reshape(-1) for v in ts.observation.values()]
+        )
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         """Start an episode; a seed re-seeds the task's RandomState."""
@@ -57,7 +60,9 @@ class DMCEnv(Env):
     def set_rng_state(self, state: Any) -> None:
         """Restore ``rng_state()``."""
         name, keys, pos, has_gauss, cached = state
-        self.env.task.random.set_state((name, np.asarray(keys, dtype=np.uint32), pos, has_gauss, cached))
+        self.env.task.random.set_state(
+            (name, np.asarray(keys, dtype=np.uint32), pos, has_gauss, cached)
+        )
 
     def render(self) -> np.ndarray:
         """RGB frame of camera 0."""

@@ -6,27 +6,33 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-
-from sspg_ros.core.types import EnvSpec
+from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.envs.base import Env, UnknownTaskError
 
 
 class GymEnv(Env):
     """A Gymnasium environment with its TimeLimit set to ``max_episode_steps``."""
 
-    def __init__(self, task: str, max_episode_steps: int = 1000, render_mode: str | None = None) -> None:
+    def __init__(
+        self, task: str, max_episode_steps: int = 1000, render_mode: str | None = None
+    ) -> None:
         try:
             self.env = gym.make(task, max_episode_steps=max_episode_steps, render_mode=render_mode)
         except gym.error.Error as e:
             known = sorted(k for k in gym.registry if k.endswith('-v5'))
             raise UnknownTaskError(
                 f'unknown task {task!r} ({e}); use a Gymnasium id such as {", ".join(known[:6])}, '
-                "'dmc:<domain>-<task>' or 'bandit-<goals>goal-<dim>d'") from None
+                "'dmc:<domain>-<task>' or 'bandit-<goals>goal-<dim>d'"
+            ) from None
         obs_space, act_space = self.env.observation_space, self.env.action_space
         if not isinstance(act_space, gym.spaces.Box) or not isinstance(obs_space, gym.spaces.Box):
             raise UnknownTaskError(f'task {task!r}: needs Box observation and action spaces')
-        self.spec = EnvSpec(task, int(np.prod(obs_space.shape)),
-                            tuple(float(x) for x in act_space.low), tuple(float(x) for x in act_space.high))
+        self.spec = EnvSpec(
+            task,
+            int(np.prod(obs_space.shape)),
+            tuple(float(x) for x in act_space.low),
+            tuple(float(x) for x in act_space.high),
+        )
         self.spec.validate()
         unwrapped: Any = self.env.unwrapped
         self.control_period = float(getattr(unwrapped, 'dt', 0.0))

@@ -29,32 +29,45 @@ class EnvSpec:
     def validate(self) -> None:
         """Refuse bounds SSPG cannot represent, naming the task and the values."""
         if self.obs_dim < 1 or self.action_dim < 1:
-            raise ValueError(f'task {self.task}: obs_dim={self.obs_dim}, action_dim={self.action_dim} '
-                             'must both be >= 1')
+            raise ValueError(
+                f'task {self.task}: obs_dim={self.obs_dim}, action_dim={self.action_dim} '
+                'must both be >= 1'
+            )
         if len(self.action_low) != len(self.action_high):
             raise ValueError(f'task {self.task}: action bounds have different lengths')
         for j, (lo, hi) in enumerate(zip(self.action_low, self.action_high)):
-            if not (math.isfinite(lo) and math.isfinite(hi) and hi > 0 and abs(lo + hi) <= 1e-6 * hi):
+            if not (
+                math.isfinite(lo) and math.isfinite(hi) and hi > 0 and abs(lo + hi) <= 1e-6 * hi
+            ):
                 raise ValueError(
-                    f'task {self.task}: action bound {j} is [{lo}, {hi}]; SSPG needs finite symmetric '
-                    'bounds [-c, c] (beliefs are c·tanh(u), spec §2.3)')
+                    f'task {self.task}: action bound {j} is [{lo}, {hi}]; SSPG needs '
+                    'finite symmetric bounds [-c, c] (beliefs are c·tanh(u), spec §2.3)'
+                )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe form."""
-        return {'task': self.task, 'obs_dim': self.obs_dim,
-                'action_low': list(self.action_low), 'action_high': list(self.action_high)}
+        return {
+            'task': self.task,
+            'obs_dim': self.obs_dim,
+            'action_low': list(self.action_low),
+            'action_high': list(self.action_high),
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> 'EnvSpec':
         """Inverse of ``to_dict``."""
-        return cls(str(d['task']), int(d['obs_dim']),
-                   tuple(float(x) for x in d['action_low']), tuple(float(x) for x in d['action_high']))
+        return cls(
+            str(d['task']),
+            int(d['obs_dim']),
+            tuple(float(x) for x in d['action_low']),
+            tuple(float(x) for x in d['action_high']),
+        )
 
 
 @dataclass(frozen=True)
 class ActInfo:
     """Statistics of one acting decision."""
 
-    steps: int          # reasoning steps k
-    psrf: float         # PSRF at exit (NaN if never evaluated)
-    stop: str           # why reasoning stopped: converged | max_steps | deadline | fixed
+    steps: int  # reasoning steps k
+    psrf: float  # PSRF at exit (NaN if never evaluated)
+    stop: str  # why reasoning stopped: converged | max_steps | deadline | fixed
