@@ -19,7 +19,8 @@ normal generator. The untrained network gives a short adaptive step count (the m
 reported); a trained policy needs more steps, and the latency scales with them.
 
 Floor, measured in the same run right after each case: for every timed decision that used k
-steps, k bare calls of ``agent.policy(x)`` on a preallocated [64, 14] tensor under
+steps, k bare calls of ``agent.policy.body.infer(x)`` (the network's fastest forward, the one
+the acting loop uses) on a preallocated [64, 14] tensor under
 ``torch.no_grad()``, timed as one block. ``ratio`` is median decision / median floor block, i.e.
 what the reasoning loop, the PSRF and the read-out cost on top of the network itself.
 
@@ -48,8 +49,8 @@ from typing import Any
 import numpy as np
 from sspg_ros.config import Config
 from sspg_ros.core.agent import Agent
+from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.networks import BTPolicy
-from sspg_ros.core.types import EnvSpec
 import torch
 
 SPEC = EnvSpec('Hopper-v5', 11, (-1.0,) * 3, (1.0,) * 3)
@@ -77,13 +78,13 @@ def time_decisions(agent: Agent, obs: np.ndarray,
 
 
 def time_floor(policy: BTPolicy, x: torch.Tensor, steps: np.ndarray) -> np.ndarray:
-    """Time, per entry k of ``steps``, a block of k bare forward passes ``policy(x)``."""
+    """Time, per entry k of ``steps``, k bare forward passes ``policy.body.infer(x)``."""
     times = np.empty(len(steps))
     with torch.no_grad():
         for i, k in enumerate(steps.tolist()):
             t0 = time.perf_counter()
             for _ in range(k):
-                policy(x)
+                policy.body.infer(x)
             times[i] = time.perf_counter() - t0
     return times
 
@@ -113,6 +114,16 @@ def run_case(name: str, max_steps: int | None, obs: np.ndarray, warmup: int,
     }
 
 
+def oversubscription_note(threads: int, load: float) -> str | None:
+    """Return a warning when torch threads plus other load exceed the CPUs, else None."""
+    cpus = os.cpu_count() or 1
+    if threads > 1 and load + threads > cpus + 0.5:
+        return (f'WARNING: {threads} torch threads on {cpus} CPUs with load avg {load:.2f}: '
+                'oversubscribed OpenMP threads spin and wait for a busy core, figures can be '
+                'several times too slow; compare with --threads 1')
+    return None
+
+
 def main() -> None:
     """Parse arguments, run every case, print the table and a JSON line."""
     p = argparse.ArgumentParser(description=(__doc__ or '').strip().splitlines()[0])
@@ -125,13 +136,17 @@ def main() -> None:
     n = args.decisions or (200 if args.quick else 2000)
     warmup = args.warmup if args.warmup is not None else (50 if args.quick else 200)
     torch.set_num_threads(args.threads)
+    load0 = os.getloadavg()[0]
+    note = oversubscription_note(args.threads, load0)
 
     obs = np.random.default_rng(args.seed).standard_normal((warmup + n, SPEC.obs_dim))
     print(f'act_latency: {SPEC.task} (obs {SPEC.obs_dim}, action {SPEC.action_dim}), '
           f'M = {Config().reasoning.num_chains} chains, eval mode, untrained policy')
     print(f'torch {torch.__version__}, torch threads {torch.get_num_threads()}, '
           f'numpy {np.__version__}, python {platform.python_version()}, '
-          f'cpus {os.cpu_count()}, load avg {os.getloadavg()[0]:.2f}')
+          f'cpus {os.cpu_count()}, load avg {load0:.2f}')
+    if note:
+        print(note)
     print(f'{n} timed decisions per case after {warmup} warm-up decisions')
     results = [run_case(name, k, obs, warmup, args.seed + 1) for name, k in CASES]
 
@@ -158,6 +173,7 @@ def main() -> None:
     print(json.dumps({
         'bench': 'act_latency', 'task': SPEC.task, 'torch': torch.__version__,
         'torch_threads': torch.get_num_threads(), 'cpus': os.cpu_count(),
+        'load_avg_at_start': load0, 'oversubscribed': bool(note),
         'decisions': n, 'warmup': warmup, 'seed': args.seed,
         'targets': {'ratio': TARGET_RATIO, 'adaptive_median_us': TARGET_ADAPTIVE_US},
         'cases': results}))

@@ -4,7 +4,8 @@ import math
 
 import numpy as np
 import pytest
-from sspg_ros.core.reasoning import psrf, PSRFAccumulator
+from sspg_ros.core.reasoning import psrf, psrf_steps_first
+import torch
 
 
 def reference_psrf(x: np.ndarray) -> float:
@@ -67,16 +68,6 @@ def test_exact_variant_is_generalised_eigenvalue():
     assert psrf(x) >= psrf(x, mode='exact') - 1e-9  # the code's variant is the conservative one
 
 
-def test_incremental_accumulator_equals_batch():
-    rng = np.random.default_rng(4)
-    x = rng.normal(size=(64, 10, 3)) + rng.normal(size=(64, 1, 3))
-    acc = PSRFAccumulator(64, 3)
-    for t in range(10):
-        acc.add(x[:, t])
-        if t >= 1:
-            assert acc.value() == pytest.approx(psrf(x[:, : t + 1]), rel=1e-7)
-
-
 def test_non_finite_chains_never_converge_and_bad_shapes_are_refused():
     x = np.ones((8, 4, 2))
     x[0, 0, 0] = np.nan
@@ -85,3 +76,20 @@ def test_non_finite_chains_never_converge_and_bad_shapes_are_refused():
         psrf(np.ones((8, 4)))
     with pytest.raises(ValueError, match='n=1'):
         psrf(np.ones((8, 1, 2)))
+
+
+def test_acting_loop_reports_the_psrf_of_its_own_chains():
+    from sspg_ros.config import Config
+    from sspg_ros.core.agent import Agent
+    from sspg_ros.core.contracts import EnvSpec
+
+    agent = Agent(Config().replace('network', hidden_dim=32).replace('agent', num_critics=2),
+                  EnvSpec('Hopper-v5', 11, (-1.0,) * 3, (1.0,) * 3))
+    reasoner = agent.actor.reasoner
+    res = reasoner.run(torch.zeros(11), agent.actor.memory['eval'], max_steps=16)
+    chains = res.beliefs.transpose(0, 1).numpy()             # [M, k, d]
+    assert res.psrf == pytest.approx(psrf(chains), rel=1e-9)
+    assert res.psrf == pytest.approx(psrf_steps_first(res.beliefs.numpy()), rel=1e-12)
+    assert res.stop == 'converged' and res.psrf < 1.1
+    if res.steps > 2:
+        assert psrf(chains[:, :-1]) >= 1.1  # stopped at the first passing step

@@ -40,8 +40,8 @@ def test_two_seeded_runs_are_equal(tmp_path):
 
 def _bandit_goal_frequencies(algo, out, seed=0):
     cfg = load_config('config/bandit.yaml').replace('train', seed=seed)
-    if algo == 'sac':
-        cfg = sac_config(cfg)
+    if algo == 'sac':  # sampled actions for both: SAC's stochastic policy, not its mean
+        cfg = sac_config(cfg).replace('reasoning', eval_action='sample')
     trainer = _quiet(cfg, out)
     trainer.run(progress=False)
     actions = np.array([trainer.agent.actor.act(np.zeros(1), 'eval')[0] for _ in range(400)])

@@ -82,6 +82,50 @@ class MLPEnsemble(nn.Module):
             u = torch.randn(members, 1, shapes[i][1], generator=generator)
             self.register_buffer(f'sn_u{j}', u)
         self.stale = bool(self.sn_index)
+        self._views: list[tuple[Tensor, ...]] | None = None
+
+    def views(self) -> tuple[list[Tensor], list[Tensor], list[Tensor], list[Tensor]]:
+        """
+        Return cached 2-D parameter views of a single-member network.
+
+        The views are (weights, biases, ln_gamma, ln_beta).
+        Optimiser steps and ``load_state_dict`` update parameters in place, so the views stay
+        current.
+        """
+        if self._views is None:
+            if self.members != 1:
+                raise ValueError('views() and infer() are the single-member fast path')
+            self._views = (
+                [w.detach()[0] for w in self.weight],
+                [b.detach()[0, 0] for b in self.bias],
+                [g.detach()[0, 0] for g in self.ln_gamma],
+                [b.detach()[0, 0] for b in self.ln_beta],
+            )
+        return self._views
+
+    def infer(self, x: Tensor, first: Tensor | None = None) -> Tensor:
+        """
+        Evaluate a single-member network on [B, in] without autograd: the acting fast path.
+
+        Same arithmetic as ``forward`` with LayerNorm's affine part fused. With ``first`` (the
+        first layer's pre-activation of the leading input columns, plus its bias), ``x`` holds
+        only the remaining columns: the acting loop computes the observation's share once per
+        decision.
+        """
+        ws, bs, gs, betas = self.views()
+        if first is None:
+            h = torch.addmm(bs[0], x, ws[0]).relu_()
+        else:
+            h = torch.addmm(first, x, ws[0][-x.shape[1]:]).relu_()
+        if self.arch == 'modern':
+            for i in range(len(gs)):
+                z = F.layer_norm(h, h.shape[-1:], gs[i], betas[i], self.eps)
+                z = torch.addmm(bs[1 + 2 * i], z, ws[1 + 2 * i]).relu_()
+                h = torch.addmm(bs[2 + 2 * i], z, ws[2 + 2 * i]).add_(h)
+        else:
+            for i in range(1, len(ws) - 1):
+                h = torch.addmm(bs[i], h, ws[i]).relu_()
+        return torch.addmm(bs[-1], h, ws[-1])
 
     def params(
         self, detached: bool = False

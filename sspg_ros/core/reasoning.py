@@ -16,36 +16,41 @@ import time
 from typing import Literal
 
 import numpy as np
-from sspg_ros.core.networks import BTPolicy
+from sspg_ros.core.networks import BTPolicy, LOG_STD_MAX, LOG_STD_MIN
 import torch
 from torch import Tensor
 
 # TF's pinv default cut-off: 10 · max(rows, cols) · eps(float32), relative to the largest singular
 # value.
-_F32_EPS = float(np.finfo(np.float32).eps)
+_RCOND = 10.0 * float(np.finfo(np.float32).eps)
+_sum = np.add.reduce  # ndarray.mean goes through Python-level wrappers: too slow here
+_LOG_STD_MID = 0.5 * (LOG_STD_MAX + LOG_STD_MIN)
+_LOG_STD_HALF_RANGE = 0.5 * (LOG_STD_MAX - LOG_STD_MIN)
 
 
 def _lambda_max(w: np.ndarray, b: np.ndarray, mode: str) -> float:
     """
-    Largest eigenvalue of W⁺B̃ as the code computes it, or the exact generalised one.
+    Largest eigenvalue of W⁺B̃ as the code computes it, or the exact generalised one (spec §5.1).
 
-    Spec §5.1.
+    W is symmetric positive semi-definite, so its pseudo-inverse comes from one eigendecomposition
+    (singular values are its eigenvalues) with TF's default cut-off: cheaper than an SVD. Returns
+    NaN when undefined (non-finite input, or W without a positive part).
     """
-    d = w.shape[0]
-    if not (np.isfinite(w).all() and np.isfinite(b).all()):
-        return math.nan
     try:
-        if mode == 'symmetrised':
-            c = np.linalg.pinv(w, rcond=10.0 * d * _F32_EPS) @ b  # steps 4–5: C = W⁺B̃, symmetrise
-            return float(np.linalg.eigvalsh(0.5 * (c + c.T))[-1])
-        evals, evecs = np.linalg.eigh(0.5 * (w + w.T))  # exact: λ_max(W^-1/2 B̃ W^-1/2)
-        keep = evals > 10.0 * d * _F32_EPS * max(evals[-1], 0.0)
-        if not keep.any():
-            return math.nan
-        proj = evecs[:, keep] / np.sqrt(evals[keep])
-        return float(np.linalg.eigvalsh(proj.T @ b @ proj)[-1])
+        evals, evecs = np.linalg.eigh(w)
     except np.linalg.LinAlgError:
         return math.nan
+    cut = _RCOND * w.shape[0] * evals[-1]
+    if not evals[0] > cut:                              # rank-deficient (or NaN): pseudo-inverse
+        keep = evals > cut
+        if not keep.any():
+            return math.nan
+        evals, evecs = evals[keep], evecs[:, keep]
+    if mode == 'symmetrised':  # steps 4–5: C = W⁺B̃, λ_max((C + Cᵀ)/2)
+        c = (evecs / evals) @ (evecs.T @ b)
+        return 0.5 * float(np.linalg.eigvalsh(c + c.T)[-1])
+    proj = evecs / np.sqrt(evals)  # exact: λ_max(W^-1/2 B̃ W^-1/2)
+    return float(np.linalg.eigvalsh(proj.T @ b @ proj)[-1])
 
 
 def psrf(
@@ -64,51 +69,24 @@ def psrf(
     m, n, _ = x.shape
     if m < 2 or n < 2:
         raise ValueError(f'psrf needs M >= 2 chains and n >= 2 steps, got M={m}, n={n}')
+    return psrf_steps_first(x.transpose(1, 0, 2), mode)
+
+
+def psrf_steps_first(x: np.ndarray, mode: str = 'symmetrised') -> float:
+    """PSRF of chains laid out [n, M, d] (the acting loop's history buffer); no input checks."""
+    n, m, d = x.shape
     x = x.astype(np.float64)
-    means = x.mean(1)  # [M, d]
-    dev = x - means[:, None]
-    w = np.einsum('mti,mtj->ij', dev, dev) / (m * (n - 1))  # within-chain
-    dm = means - means.mean(0)
-    b = dm.T @ dm / (m - 1)  # between-chain (B/n)
-    return _psrf_from(w, b, n, mode)
-
-
-def _psrf_from(w: np.ndarray, b: np.ndarray, n: int, mode: str) -> float:
+    means = _sum(x, 0)
+    means *= 1.0 / n                                    # chain means x̄_m, [M, d]
+    dev = (x - means).reshape(-1, d)
+    w = dev.T @ dev
+    w *= 1.0 / (m * (n - 1))                            # within-chain W
+    dm = means - _sum(means, 0) * (1.0 / m)
+    b = dm.T @ dm
+    b *= 1.0 / (m - 1)                                  # between-chain B̃ = B/n
     lam = _lambda_max(w, b, mode)
     r2 = (n - 1) / n + lam
     return math.sqrt(r2) if r2 >= 0.0 else math.nan
-
-
-class PSRFAccumulator:
-    """Running sums of a growing set of M chains, giving the PSRF so far in O(M d²)."""
-
-    def __init__(self, num_chains: int, dim: int, mode: str = 'symmetrised') -> None:
-        self.m, self.mode = num_chains, mode
-        self.s1 = np.zeros((num_chains, dim))  # Σ_t x_{m,t}
-        self.s2 = np.zeros((dim, dim))  # Σ_{m,t} x xᵀ
-        self.n = 0
-
-    def reset(self) -> None:
-        """Forget all samples."""
-        self.s1[:] = 0.0
-        self.s2[:] = 0.0
-        self.n = 0
-
-    def add(self, x: np.ndarray) -> None:
-        """Append one step of all chains, x: [M, d]."""
-        x = x.astype(np.float64, copy=False)
-        self.s1 += x
-        self.s2 += x.T @ x
-        self.n += 1
-
-    def value(self) -> float:
-        """PSRF of all samples added so far (n >= 2)."""
-        n, m = self.n, self.m
-        means = self.s1 / n
-        w = (self.s2 - n * means.T @ means) / (m * (n - 1))
-        dm = means - means.mean(0)
-        b = dm.T @ dm / (m - 1)
-        return _psrf_from(w, b, n, self.mode)
 
 
 class StepsEstimator:
@@ -163,16 +141,18 @@ class Reasoner:
         max_steps: int = 16,
     ) -> None:
         self.policy, self.m, self.gen = policy, num_chains, generator
-        d, n = policy.action_dim, policy.obs_dim
-        self.inp = torch.zeros(num_chains, n + (d if policy.belief_input else 0))
+        d = policy.action_dim
+        self._unit_scale = bool((policy.action_scale == 1.0).all())
+        self._log_std_mid = torch.full((num_chains, d), _LOG_STD_MID)
         self.eps = torch.zeros(num_chains, d)
-        self.beliefs = torch.zeros(max_steps, num_chains, d)
-        self.acc = PSRFAccumulator(num_chains, d, psrf_mode) if num_chains >= 2 else None
         self.mode = psrf_mode
+        self.can_check = num_chains >= 2
+        self._alloc(max_steps)
 
-    def _grow(self, steps: int) -> None:
-        if steps > self.beliefs.shape[0]:
-            self.beliefs = torch.zeros(steps, *self.beliefs.shape[1:])
+    def _alloc(self, steps: int) -> None:
+        self.beliefs = torch.zeros(steps, self.m, self.policy.action_dim)
+        self._hist = self.beliefs.numpy()               # shares memory: the PSRF reads it in place
+        self._steps = list(self.beliefs.unbind(0))  # per-step views, made once
 
     @torch.no_grad()
     def run(
@@ -198,37 +178,44 @@ class Reasoner:
         """
         pol = self.policy
         pol.body.ensure_projected()
-        n_obs, scale = pol.obs_dim, pol.action_scale
+        n_obs, scale, d = pol.obs_dim, pol.action_scale, pol.action_dim
         limit = fixed_steps if fixed_steps is not None else max_steps
-        self._grow(limit)
-        self.inp[:, :n_obs] = obs
-        b = memory
+        if limit > self.beliefs.shape[0]:
+            self._alloc(limit)
+        if pol.belief_input:  # the observation's share of the first layer, once per decision
+            ws, bs, _, _ = pol.body.views()
+            first = torch.addmv(bs[0], ws[0][:n_obs].T, obs)
+            x = memory
+        else:
+            first, x = None, obs.unsqueeze(0).expand(self.m, -1)
         first_check = max(min_steps, min_check, 2)
-        acc = self.acc if fixed_steps is None else None
-        if acc is not None:
-            acc.reset()
+        check = self.can_check and fixed_steps is None and limit >= first_check
+        unit, steps, mid = self._unit_scale, self._steps, self._log_std_mid
         r, stop, k = math.nan, 'fixed' if fixed_steps is not None else 'max_steps', 0
+        body, eps, gen = pol.body, self.eps, self.gen
         while k < limit:
-            if pol.belief_input:
-                self.inp[:, n_obs:] = b
-            mu, log_std = pol(self.inp)
-            torch.randn(self.eps.shape, generator=self.gen, out=self.eps)
-            b = self.beliefs[k]
-            torch.tanh(torch.addcmul(mu, log_std.exp_(), self.eps), out=b).mul_(scale)
+            mu, raw = body.infer(x, first).split(d, dim=1)
+            # log σ = −4 + 6·tanh(r): log_std_from_raw, LOG_MIN = −10, LOG_MAX = 2 (spec §2.3)
+            std = torch.add(mid, raw.tanh_(), alpha=_LOG_STD_HALF_RANGE).exp_()
+            torch.randn(eps.shape, generator=gen, out=eps)
+            b = steps[k]
+            torch.tanh(mu.addcmul_(std, eps), out=b)
+            if not unit:
+                b.mul_(scale)
+            if first is not None:
+                x = b
             k += 1
-            if acc is not None:
-                acc.add(b.numpy())
-                if k >= first_check:
-                    r = acc.value()
-                    if r < threshold:
-                        stop = 'converged'
-                        break
+            if check and k >= first_check:
+                r = psrf_steps_first(self._hist[:k], self.mode)
+                if r < threshold:
+                    stop = 'converged'
+                    break
             if deadline is not None and k < limit and time.perf_counter() >= deadline:
                 stop = 'deadline'
                 break
         if backtrack and stop == 'converged' and k == first_check:
             k, r = self._backtrack(k, threshold, r)
-        return ReasoningResult(self.beliefs[:k], self.beliefs[k - 1], k, r, stop)
+        return ReasoningResult(self.beliefs[:k], steps[k - 1], k, r, stop)
 
     def _backtrack(self, k: int, threshold: float, r: float) -> tuple[int, float]:
         """

@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Create the git-ignored virtual environment .venv at the repository root and install the pinned
+# requirements. `scripts/setup.sh` installs what the package needs; `scripts/setup.sh --test` adds the
+# test and lint tools. Safe to rerun: an existing .venv is reused and only missing packages are installed.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+python3 -m venv .venv
+.venv/bin/python -m pip install -q --upgrade pip
+# torch first and pinned on its own, so no other requirement can pull a CUDA build.
+.venv/bin/python -m pip install -q torch==2.13.0
+if [ "${1:-}" = "--test" ]; then
+  .venv/bin/python -m pip install -q -r requirements-test.txt
+else
+  .venv/bin/python -m pip install -q -r requirements.txt
+fi
+.venv/bin/python -c "import torch, mujoco, dm_control, gymnasium, rclpy; print('sspg_ros venv ready: torch', torch.__version__)"
