@@ -143,9 +143,10 @@ class MLPEnsemble(nn.Module):
         if self.arch == 'modern':
             for i in range(len(gs)):
                 z = F.layer_norm(h, h.shape[-1:], eps=self.eps)
-                z = z * (gs[i][0] if h.dim() == 2 else gs[i]) + (
-                    betas[i][0] if h.dim() == 2 else betas[i]
-                )
+                if h.dim() == 2:
+                    z = torch.addcmul(betas[i][0], z, gs[i][0])
+                else:
+                    z = torch.addcmul(betas[i], z, gs[i])
                 z = F.relu(_dense(z, ws[1 + 2 * i], bs[1 + 2 * i]))
                 h = h + _dense(
                     z, ws[2 + 2 * i], bs[2 + 2 * i]
