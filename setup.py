@@ -12,6 +12,9 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
+        ('share/' + package_name + '/checkpoints/inverted_pendulum_sspg',
+         glob('checkpoints/inverted_pendulum_sspg/*')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -23,6 +26,8 @@ setup(
     entry_points={
         'console_scripts': [
             'sspg_train = sspg_ros.train:main',
+            'policy_node = sspg_ros.nodes.policy_node:main',
+            'sim_bridge = sspg_ros.nodes.sim_bridge:main',
         ],
     },
 )

@@ -68,6 +68,16 @@ class Actor:
             u = torch.rand(self.num_chains, self.spec.action_dim, generator=self.gen)
             self.memory[m] = (u * 2 - 1) * self.policy.action_scale
 
+    def set_num_chains(self, num_chains: int) -> None:
+        """Change M (a deployment knob): new reasoning buffers, both memories re-drawn."""
+        if num_chains == self.num_chains:
+            return
+        r = self.cfg.reasoning
+        self.cfg = self.cfg.replace('reasoning', num_chains=num_chains)
+        self.num_chains = num_chains
+        self.reasoner = Reasoner(self.policy, num_chains, self.gen, r.psrf_mode, r.max_steps)
+        self.reset_memory()
+
     def act(
         self,
         obs: np.ndarray,

@@ -43,6 +43,21 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be used; the message names the file and the field."""
 
 
+def _publish_dir(tmp: Path, dst: Path) -> None:
+    """Make a finished temporary directory world-readable and rename it to ``dst`` atomically."""
+    os.chmod(tmp, 0o755)
+    for f in tmp.iterdir():
+        os.chmod(f, 0o644)
+        with open(f, 'rb') as fh:
+            os.fsync(fh.fileno())
+    old = dst.with_name(f'.{dst.name}.old')
+    if dst.exists():
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(dst, old)
+    os.replace(tmp, dst)
+    shutil.rmtree(old, ignore_errors=True)
+
+
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, 'rb') as f:
@@ -92,19 +107,29 @@ def save_checkpoint(
         }
         meta.update(meta_extra or {})
         (tmp / 'meta.json').write_text(json.dumps(meta, indent=1, sort_keys=True))
-        for f in tmp.iterdir():
-            with open(f, 'rb') as fh:
-                os.fsync(fh.fileno())
-        old = path.with_name(f'.{path.name}.old')
-        if path.exists():
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(path, old)
-        os.replace(tmp, path)
-        shutil.rmtree(old, ignore_errors=True)
+        _publish_dir(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return path
+
+
+def export_policy(src: str | Path, dst: str | Path) -> Path:
+    """Copy the policy part of a checkpoint (meta.json + policy.safetensors) to a new directory."""
+    src, dst = Path(src), Path(dst)
+    meta = read_meta(src)
+    tensors = read_tensors(src, 'policy.safetensors', meta)
+    keep = {
+        k: v
+        for k, v in meta.items()
+        if not k.startswith('_') and k not in ('loop', 'learner', 'files')
+    }
+    tmp = Path(tempfile.mkdtemp(prefix=f'.{dst.name}.', dir=dst.parent))
+    save_file(tensors, str(tmp / 'policy.safetensors'))
+    keep['files'] = {'policy.safetensors': {'sha256': _sha256(tmp / 'policy.safetensors')}}
+    (tmp / 'meta.json').write_text(json.dumps(keep, indent=1, sort_keys=True))
+    _publish_dir(tmp, dst)
+    return dst
 
 
 def read_meta(path: str | Path) -> dict[str, Any]:

@@ -1,0 +1,11 @@
+# policy_node parameters (ros2 run sspg_ros policy_node --ros-args --params-file config/policy_node.yaml)
+/**:
+  ros__parameters:
+    checkpoint: ''          # empty: share/sspg_ros/checkpoints/inverted_pendulum_sspg
+    mode: eval
+    max_steps: 0            # 0: adaptive up to 16
+    min_steps: 2
+    psrf_threshold: 1.1
+    num_chains: 64
+    deadline_ms: 0.0        # 0: no deadline
+    torch_threads: 1

@@ -1,0 +1,9 @@
+# sim_bridge parameters (ros2 run sspg_ros sim_bridge --ros-args --params-file config/sim_bridge.yaml)
+/**:
+  ros__parameters:
+    env: InvertedPendulum-v5
+    mode: lockstep
+    seed: 0
+    max_episode_steps: 1000
+    episodes: 0
+    action_timeout_ms: 1000.0

@@ -1,0 +1,141 @@
+"""
+Deployment helpers for a policy node (ROS-free): observation checks, budget, statistics.
+
+The node wraps these around ``core.actor.Actor``; keeping them here lets the same checks run in
+tests and offline tools without rclpy.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+import dataclasses
+from dataclasses import dataclass
+import math
+import os
+from pathlib import Path
+import time
+from typing import Sequence
+
+import numpy as np
+
+DEFAULT_CHECKPOINT = 'inverted_pendulum_sspg'
+
+
+class ObservationError(ValueError):
+    """An observation the policy must not act on; the message names the problem and the value."""
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+def check_observation(values: Sequence[float], obs_dim: int) -> np.ndarray:
+    """Return the observation as float64, or raise ObservationError naming the fault."""
+    if len(values) != obs_dim:
+        raise ObservationError(
+            'length', f'observation has {len(values)} values, the policy expects {obs_dim}'
+        )
+    x = np.asarray(values, dtype=np.float64)
+    if not np.isfinite(x).all():
+        i = int(np.flatnonzero(~np.isfinite(x))[0])
+        raise ObservationError('non-finite', f'observation[{i}] = {x[i]} is not finite')
+    return x
+
+
+@dataclass(frozen=True)
+class Budget:
+    """The reasoning budget of one decision (policy_node parameters)."""
+
+    max_steps: int = 0  # 0: the checkpoint's reasoning.max_steps (16 by default)
+    min_steps: int = 2
+    psrf_threshold: float = 1.1
+    deadline_ms: float = 0.0  # 0: no wall-clock deadline
+    num_chains: int = 64
+
+    def validate(self) -> None:
+        """Raise ValueError naming the parameter and value that cannot work."""
+        if self.max_steps < 0:
+            raise ValueError(f'max_steps={self.max_steps} must be >= 0 (0: adaptive up to 16)')
+        if self.min_steps < 2:
+            raise ValueError(f'min_steps={self.min_steps} must be >= 2 (the PSRF needs 2 steps)')
+        if self.max_steps and self.min_steps > self.max_steps:
+            raise ValueError(f'min_steps={self.min_steps} exceeds max_steps={self.max_steps}')
+        if not (self.psrf_threshold > 1.0 and math.isfinite(self.psrf_threshold)):
+            raise ValueError(f'psrf_threshold={self.psrf_threshold} must be a finite value > 1')
+        if not (self.deadline_ms >= 0.0 and math.isfinite(self.deadline_ms)):
+            raise ValueError(f'deadline_ms={self.deadline_ms} must be >= 0')
+        if self.num_chains < 2:
+            raise ValueError(f'num_chains={self.num_chains} must be >= 2')
+
+    def replace(self, **changes: object) -> 'Budget':
+        """Return a validated copy with changes."""
+        b = dataclasses.replace(self, **changes)
+        b.validate()
+        return b
+
+    def act_kwargs(self, now: float) -> dict:
+        """Keyword arguments for ``Actor.act`` at time ``now`` (perf_counter seconds)."""
+        return {
+            'max_steps': self.max_steps or None,
+            'min_steps': self.min_steps,
+            'threshold': self.psrf_threshold,
+            'deadline': now + self.deadline_ms * 1e-3 if self.deadline_ms > 0 else None,
+        }
+
+
+class DecisionStats:
+    """Latency and step statistics over a sliding window, for /diagnostics."""
+
+    def __init__(self, window: int = 2000) -> None:
+        self.latency: deque[float] = deque(maxlen=window)
+        self.stamps: deque[float] = deque(maxlen=window)
+        self.steps: Counter[int] = Counter()
+        self.rejected = 0
+        self.stale = 0
+        self.total = 0
+
+    def add(self, latency_s: float, steps: int) -> None:
+        """Record one published action."""
+        self.latency.append(latency_s)
+        self.stamps.append(time.perf_counter())
+        self.steps[steps] += 1
+        self.total += 1
+
+    def summary(self) -> dict[str, object]:
+        """Rate over the last second, latency p50/p99 (ms), steps histogram, counts."""
+        now = time.perf_counter()
+        rate = sum(1 for t in self.stamps if now - t <= 1.0)
+        lat = np.asarray(self.latency) * 1e3 if self.latency else np.zeros(1)
+        return {
+            'rate_hz': rate,
+            'latency_p50_ms': f'{np.percentile(lat, 50):.3f}',
+            'latency_p99_ms': f'{np.percentile(lat, 99):.3f}',
+            'steps_histogram': dict(sorted(self.steps.items())),
+            'actions': self.total,
+            'rejected_observations': self.rejected,
+            'stale_observations': self.stale,
+        }
+
+
+def default_checkpoint() -> Path:
+    """
+    Return the checkpoint shipped in the package share directory.
+
+    Falls back to the source tree when the package is not installed.
+    """
+    try:
+        from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
+
+        try:
+            return (
+                Path(get_package_share_directory('sspg_ros')) / 'checkpoints' / DEFAULT_CHECKPOINT
+            )
+        except (PackageNotFoundError, ValueError, KeyError):
+            pass
+    except ImportError:
+        pass
+    return (
+        Path(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        / 'checkpoints'
+        / DEFAULT_CHECKPOINT
+    )

@@ -1,0 +1,1 @@
+"""ROS 2 nodes: thin wrappers around the ROS-free core."""

@@ -1,0 +1,317 @@
+"""
+policy_node: serial Markov chain reasoning from ``observation`` to ``action``.
+
+``ros2 run sspg_ros policy_node --ros-args -p max_steps:=4``. The action memory persists across
+ticks and episodes (spec §4.1); ``~/reset`` re-draws it. The reasoning budget (``psrf_threshold``,
+``max_steps``, ``min_steps``, ``num_chains``, ``deadline_ms``) is live: a parameter set takes
+effect on the next action and an invalid value is refused with a reason. A new checkpoint (the
+``checkpoint`` parameter, ``~/reload``, or an announcement on ``checkpoint``) is loaded and
+validated off the control path, then swapped in between ticks.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from sspg_ros import transition
+from sspg_ros.core.actor import Actor
+from sspg_ros.core.checkpoint import CheckpointError, load_actor
+from sspg_ros.deploy import (
+    Budget,
+    check_observation,
+    DecisionStats,
+    default_checkpoint,
+    ObservationError,
+)
+from sspg_ros.ros.common import (
+    array_msg,
+    check_topic_types,
+    CONTROL_QOS,
+    descriptor,
+    diagnostics,
+    first_label,
+    labelled_msg,
+    LATCHED_QOS,
+    run_node,
+    STATS_QOS,
+    status,
+    Throttle,
+)
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import Trigger
+import torch
+
+BUDGET_PARAMS = ('max_steps', 'min_steps', 'psrf_threshold', 'deadline_ms', 'num_chains')
+
+
+class PolicyNode(Node):
+    """Serves an SSPG checkpoint as an observation → action node."""
+
+    def __init__(self) -> None:
+        super().__init__('policy_node')
+        p = self.declare_parameter
+        self.path = p(
+            'checkpoint',
+            '',
+            descriptor(
+                'checkpoint directory; empty: the one shipped in share/sspg_ros/checkpoints'
+            ),
+        ).value
+        self.mode = p(
+            'mode',
+            'eval',
+            descriptor(
+                "'eval': evaluation memory, N̂ fixed; 'explore': exploration memory, N̂ updated",
+                read_only=True,
+            ),
+        ).value
+        threads = p(
+            'torch_threads',
+            1,
+            descriptor('torch intra-op threads', read_only=True, int_range=(1, 64)),
+        ).value
+        budget = Budget(
+            max_steps=p(
+                'max_steps',
+                0,
+                descriptor(
+                    'reasoning-step clip; 0: adaptive up to the checkpoint max (16)',
+                    int_range=(0, 256),
+                ),
+            ).value,
+            min_steps=p(
+                'min_steps', 2, descriptor('fewest reasoning steps', int_range=(2, 256))
+            ).value,
+            psrf_threshold=float(
+                p(
+                    'psrf_threshold',
+                    1.1,
+                    descriptor(
+                        'stop reasoning once the PSRF is below this (> 1)',
+                        float_range=(1.0, 100.0),
+                        dynamic_typing=True,
+                    ),
+                ).value
+            ),
+            deadline_ms=float(
+                p(
+                    'deadline_ms',
+                    0.0,
+                    descriptor(
+                        'wall-clock budget per decision, then the current beliefs are used; '
+                        '0: none',
+                        float_range=(0.0, 10000.0),
+                        dynamic_typing=True,
+                    ),
+                ).value
+            ),
+            num_chains=p(
+                'num_chains', 64, descriptor('parallel chains M', int_range=(2, 4096))
+            ).value,
+        )
+        budget.validate()
+        self.budget = budget
+        if self.mode not in ('eval', 'explore'):
+            raise ValueError(f"parameter mode={self.mode!r}: expected 'eval' or 'explore'")
+        torch.set_num_threads(threads)
+        self.stats = DecisionStats()
+        self.actor: Actor | None = None
+        self.meta: dict = {}
+        self.memory_generation = 0
+        self.last_tag: tuple[int, int] | None = None
+        self.lock = threading.Lock()
+        self.warn = Throttle(self)
+        qos = QoSOverridingOptions.with_default_policies()
+        control, admin = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
+        self.action_pub = self.create_publisher(
+            Float64MultiArray, 'action', CONTROL_QOS, qos_overriding_options=qos
+        )
+        self.stats_pub = self.create_publisher(Float64MultiArray, '~/reasoning', STATS_QOS)
+        self.meta_pub = self.create_publisher(String, '~/metadata', LATCHED_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.load(self.path or str(default_checkpoint()))  # before subscribing: no tick without it
+        self.create_subscription(
+            Float64MultiArray,
+            'observation',
+            self.on_observation,
+            CONTROL_QOS,
+            callback_group=control,
+            qos_overriding_options=qos,
+        )
+        self.create_subscription(
+            String, 'checkpoint', self.on_announcement, LATCHED_QOS, callback_group=admin
+        )
+        self.create_service(Trigger, '~/reset', self.on_reset, callback_group=admin)
+        self.create_service(Trigger, '~/reload', self.on_reload, callback_group=admin)
+        self.create_timer(1.0, self.publish_diagnostics, callback_group=admin)
+        self.add_on_set_parameters_callback(self.on_parameters)
+
+    # ----- checkpoints -----
+
+    def load(self, path: str) -> str | None:
+        """Load and validate a checkpoint, swap it in on success; return an error or None."""
+        expect = self.actor.spec if self.actor is not None else None
+        try:
+            actor, meta = load_actor(path, expect=expect)
+            actor.set_num_chains(self.budget.num_chains)
+        except CheckpointError as e:
+            self.get_logger().error(f'checkpoint refused, keeping the current policy: {e}')
+            return str(e)
+        with self.lock:
+            self.actor, self.meta, self.path = actor, meta, path
+            self.memory_generation += 1
+        spec = actor.spec
+        info = {
+            'checkpoint': str(Path(path).resolve()),
+            'task': spec.task,
+            'obs_dim': spec.obs_dim,
+            'action_dim': spec.action_dim,
+            'action_low': list(spec.action_low),
+            'action_high': list(spec.action_high),
+            'algo': actor.cfg.agent.algo,
+            'env_steps': meta.get('env_steps'),
+            'n_hat': actor.steps.mean,
+            'policy_sha256': meta['files']['policy.safetensors']['sha256'],
+        }
+        self.meta_pub.publish(String(data=json.dumps(info)))
+        self.get_logger().info(
+            f'loaded {path}: {spec.task}, obs {spec.obs_dim}, '
+            f'action {spec.action_dim}, N̂ {actor.steps.mean:.2f}'
+        )
+        return None
+
+    def on_announcement(self, msg: String) -> None:
+        """Load a checkpoint path announced by a trainer."""
+        if msg.data and msg.data != self.path:
+            self.load(msg.data)
+
+    def on_reload(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """Reload the checkpoint at the current path (e.g. rewritten in place)."""
+        error = self.load(self.path or str(default_checkpoint()))
+        response.success, response.message = error is None, error or f'loaded {self.path}'
+        return response
+
+    def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """Re-draw both action memories uniformly in the action bounds."""
+        with self.lock:
+            if self.actor is None:
+                response.success, response.message = False, 'no policy loaded'
+                return response
+            self.actor.reset_memory()
+            self.memory_generation += 1
+        response.success, response.message = (
+            True,
+            f'memory re-drawn (generation {self.memory_generation})',
+        )
+        return response
+
+    # ----- parameters -----
+
+    def on_parameters(self, params: list) -> SetParametersResult:
+        """Validate live budget changes and checkpoint switches; refuse with a reason."""
+        changes = {p.name: p.value for p in params if p.name in BUDGET_PARAMS}
+        try:
+            for key in ('psrf_threshold', 'deadline_ms'):
+                if key in changes:
+                    if isinstance(changes[key], bool) or not isinstance(
+                        changes[key], (int, float)
+                    ):
+                        raise ValueError(f'{key}={changes[key]!r} must be a number')
+                    changes[key] = float(changes[key])
+            budget = self.budget.replace(**changes) if changes else self.budget
+        except (ValueError, TypeError) as e:
+            return SetParametersResult(successful=False, reason=str(e))
+        for p in params:
+            if p.name == 'checkpoint' and p.value != self.path:
+                error = self.load(p.value or str(default_checkpoint()))
+                if error:
+                    return SetParametersResult(successful=False, reason=error)
+        with self.lock:
+            self.budget = budget
+            if self.actor is not None and 'num_chains' in changes:
+                self.actor.set_num_chains(budget.num_chains)
+                self.memory_generation += 1
+        return SetParametersResult(successful=True)
+
+    # ----- the control path -----
+
+    def on_observation(self, msg: Float64MultiArray) -> None:
+        """Validate, reason, publish the action (echoing the observation's tag) and stats."""
+        t0 = time.perf_counter()
+        with self.lock:
+            actor, budget, generation = self.actor, self.budget, self.memory_generation
+            if actor is None:
+                self.stats.rejected += 1
+                self.warn('no-policy', 'observation received but no policy is loaded', 'error')
+                return
+            try:
+                obs = check_observation(msg.data, actor.spec.obs_dim)
+            except ObservationError as e:
+                self.stats.rejected += 1
+                self.warn(e.kind, f"topic 'observation': {e}; not acting on it")
+                return
+            label = first_label(msg)
+            tag = transition.parse_tag(label)
+            if tag is not None and self.last_tag is not None and tag <= self.last_tag:
+                self.stats.stale += 1
+            self.last_tag = tag if tag is not None else self.last_tag
+            action, info = actor.act(obs, self.mode, **budget.act_kwargs(t0))
+        if not transition.finite(action.tolist()):
+            self.stats.rejected += 1
+            self.warn(
+                'action',
+                f'policy produced a non-finite action {action.tolist()}; ' 'not published',
+                'error',
+            )
+            return
+        self.action_pub.publish(array_msg(action, label))
+        latency = time.perf_counter() - t0
+        self.stats.add(latency, info.steps)
+        self.stats_pub.publish(
+            labelled_msg(
+                [
+                    ('steps', 1, 4),
+                    ('psrf', 1, 3),
+                    ('latency_ms', 1, 2),
+                    ('memory_generation', 1, 1),
+                ],
+                [float(info.steps), info.psrf, latency * 1e3, float(generation)],
+            )
+        )
+
+    def publish_diagnostics(self) -> None:
+        """1 Hz: rate, latency p50/p99, steps histogram, rejected/stale counts, foreign types."""
+        summary = self.stats.summary()
+        wrong = check_topic_types(self, 'observation', 'std_msgs/msg/Float64MultiArray')
+        if wrong:
+            self.get_logger().error(
+                f"topic 'observation' also has publishers of {wrong}; only "
+                'std_msgs/msg/Float64MultiArray is read',
+                throttle_duration_sec=5.0,
+            )
+        level = DiagnosticStatus.OK
+        if self.actor is None:
+            level, message = DiagnosticStatus.ERROR, 'no policy loaded'
+        else:
+            message = f'{self.actor.spec.task} ({self.path or default_checkpoint()})'
+            if wrong or summary['rejected_observations']:
+                level = DiagnosticStatus.WARN
+        summary.update({'foreign_types': wrong, 'budget': self.budget.__dict__})
+        self.diag_pub.publish(diagnostics(self, [status(self, 'policy', level, message, summary)]))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run sspg_ros policy_node``."""
+    return run_node(PolicyNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

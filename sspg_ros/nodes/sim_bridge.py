@@ -1,0 +1,286 @@
+"""
+sim_bridge: a Gymnasium MuJoCo or dm_control task as a ROS 2 environment.
+
+``ros2 run sspg_ros sim_bridge --ros-args -p env:=InvertedPendulum-v5``. Lockstep mode (default)
+publishes an observation and steps when the action for it arrives (paired by the observation's
+layout label, see ``sspg_ros.transition``); real-time mode steps every control period with the
+latest action, as hardware would. Topics, parameters and QoS are listed in the README.
+"""
+
+from __future__ import annotations
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from rosgraph_msgs.msg import Clock
+from sspg_ros import transition
+from sspg_ros.envs import make_env
+from sspg_ros.envs.stepper import EnvStepper, StepOutcome
+from sspg_ros.ros.common import (
+    array_msg,
+    check_topic_types,
+    CONTROL_QOS,
+    descriptor,
+    diagnostics,
+    EVENT_QOS,
+    first_label,
+    labelled_msg,
+    RECORD_QOS,
+    run_node,
+    status,
+    Throttle,
+)
+from std_msgs.msg import Bool, Float64, Float64MultiArray, Int32
+from std_srvs.srv import Trigger
+
+
+class SimBridge(Node):
+    """Steps a simulator on ROS messages."""
+
+    def __init__(self) -> None:
+        super().__init__('sim_bridge')
+        p = self.declare_parameter
+        env_id = p(
+            'env',
+            'Hopper-v5',
+            descriptor('task id (Gymnasium id or dmc:<domain>-<task>)', read_only=True),
+        ).value
+        self.mode = p(
+            'mode',
+            'lockstep',
+            descriptor(
+                "'lockstep': step when the action for the last observation arrives; "
+                "'realtime': step every control period with the latest action",
+                read_only=True,
+            ),
+        ).value
+        seed = p('seed', 0, descriptor('seed of the first reset', read_only=True)).value
+        limit = p(
+            'max_episode_steps',
+            1000,
+            descriptor('episode time limit', read_only=True, int_range=(1, 1_000_000)),
+        ).value
+        self.episodes = p(
+            'episodes',
+            0,
+            descriptor(
+                'stop after this many episodes (0: never)',
+                read_only=True,
+                int_range=(0, 1_000_000),
+            ),
+        ).value
+        self.timeout = p(
+            'action_timeout_ms',
+            1000.0,
+            descriptor(
+                'hold the safe action if no action arrives within this time',
+                float_range=(1.0, 1e6),
+                dynamic_typing=True,
+            ),
+        ).value
+        if self.mode not in ('lockstep', 'realtime'):
+            raise ValueError(f"parameter mode={self.mode!r}: expected 'lockstep' or 'realtime'")
+        self.sim = EnvStepper(make_env(env_id, limit), seed)
+        spec = self.sim.env.spec
+        self.period = self.sim.env.control_period or 0.01
+        qos = QoSOverridingOptions.with_default_policies()
+        pub = self.create_publisher
+        self.obs_pub = pub(
+            Float64MultiArray, 'observation', CONTROL_QOS, qos_overriding_options=qos
+        )
+        self.transition_pub = pub(
+            Float64MultiArray, 'transition', RECORD_QOS, qos_overriding_options=qos
+        )
+        self.reward_pub = pub(Float64, 'reward', EVENT_QOS)
+        self.terminated_pub = pub(Bool, 'terminated', EVENT_QOS)
+        self.truncated_pub = pub(Bool, 'truncated', EVENT_QOS)
+        self.return_pub = pub(Float64, 'episode_return', EVENT_QOS)
+        self.length_pub = pub(Int32, 'episode_length', EVENT_QOS)
+        self.clock_pub = pub(Clock, '/clock', QoSProfile(depth=10))
+        self.diag_pub = pub(DiagnosticArray, '/diagnostics', 10)
+        group = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(
+            Float64MultiArray,
+            'action',
+            self.on_action,
+            CONTROL_QOS,
+            callback_group=group,
+            qos_overriding_options=qos,
+        )
+        self.create_service(Trigger, '~/reset', self.on_reset, callback_group=group)
+        self.latest: list[float] | None = None
+        self.waiting_since: float | None = None
+        self.started = False
+        self.sim_time_ns = 0
+        self.steps, self.returns, self.t0 = 0, [], time.perf_counter()
+        self.stale = 0
+        self.warn = Throttle(self)
+        if self.mode == 'lockstep':
+            self.create_timer(0.02, self.lockstep_tick, callback_group=group)
+        else:
+            self.create_timer(self.period, self.realtime_tick, callback_group=group)
+        self.create_timer(1.0, self.publish_diagnostics, callback_group=group)
+        self.get_logger().info(
+            f'{env_id}: obs {spec.obs_dim}, action {spec.action_dim}, {self.mode}, seed {seed}, '
+            f'control period {self.period * 1e3:.1f} ms'
+        )
+
+    # ----- stepping -----
+
+    def publish_observation(self) -> None:
+        """Send the current observation, tagged with its episode and step."""
+        self.obs_pub.publish(
+            array_msg(self.sim.obs, transition.tag(self.sim.episode, self.sim.step))
+        )
+        self.waiting_since = time.perf_counter()
+
+    def step(self, action: list[float] | None) -> None:
+        """Sanitise, step, publish everything about the step, then the next observation."""
+        a, problem = self.sim.sanitise(action)
+        if problem:
+            self.warn(*problem)
+        out = self.sim.apply(a)
+        self.steps += 1
+        self.publish_step(out)
+        if out.episode_return is not None:
+            self.returns.append(out.episode_return)
+            if self.episodes and len(self.returns) >= self.episodes:
+                self.finish()
+                return
+        if self.mode == 'lockstep':
+            self.publish_observation()
+        else:
+            self.obs_pub.publish(
+                array_msg(self.sim.obs, transition.tag(self.sim.episode, self.sim.step))
+            )
+
+    def publish_step(self, out: StepOutcome) -> None:
+        """Per-step topics, /clock and the self-describing transition record."""
+        t = out.transition
+        self.transition_pub.publish(labelled_msg(*transition.encode(t)))
+        self.reward_pub.publish(Float64(data=t.reward))
+        self.terminated_pub.publish(Bool(data=t.terminated))
+        self.truncated_pub.publish(Bool(data=t.truncated))
+        self.sim_time_ns += int(round(self.period * 1e9))
+        clock = Clock()
+        clock.clock.sec, clock.clock.nanosec = divmod(self.sim_time_ns, 1_000_000_000)
+        self.clock_pub.publish(clock)
+        if out.episode_return is not None:
+            self.return_pub.publish(Float64(data=out.episode_return))
+            self.length_pub.publish(Int32(data=out.episode_length))
+            self.get_logger().info(
+                f'episode {t.episode}: return {out.episode_return:.3f}, '
+                f'length {out.episode_length}'
+            )
+
+    def lockstep_tick(self) -> None:
+        """Start once a policy is connected; hold the safe action when one is late."""
+        if not self.started:
+            if self.obs_pub.get_subscription_count() and self.count_publishers('action'):
+                self.started, self.t0 = True, time.perf_counter()
+                self.publish_observation()
+            return
+        if (
+            self.waiting_since is not None
+            and (time.perf_counter() - self.waiting_since) * 1e3 > self.timeout
+        ):
+            self.step(None)
+
+    def realtime_tick(self) -> None:
+        """Step with the latest action every control period."""
+        self.started = True
+        self.step(self.latest)
+
+    def on_action(self, msg: Float64MultiArray) -> None:
+        """Lockstep: step on the action for the current observation; real-time: keep the latest."""
+        if self.mode == 'realtime':
+            self.latest = list(msg.data)
+            return
+        if not self.started or self.waiting_since is None:
+            return
+        tag = transition.parse_tag(first_label(msg))
+        if tag is not None and tag != (self.sim.episode, self.sim.step):
+            self.stale += 1
+            self.warn(
+                'stale',
+                f'action for {tag} arrived while waiting for '
+                f'{(self.sim.episode, self.sim.step)}: ignored as stale',
+            )
+            return
+        self.waiting_since = None
+        self.step(list(msg.data))
+
+    def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """End the current episode without a transition and start a new one."""
+        self.sim.restart_episode()
+        if self.started and self.mode == 'lockstep':
+            self.publish_observation()
+        response.success, response.message = True, f'episode {self.sim.episode} started'
+        return response
+
+    def finish(self) -> None:
+        """Log the run summary and shut down (the 'episodes' parameter was reached)."""
+        self.waiting_since = None
+        rate = self.steps / max(time.perf_counter() - self.t0, 1e-9)
+        mean = sum(self.returns) / len(self.returns)
+        self.get_logger().info(
+            f'done: {len(self.returns)} episodes, returns {[round(r, 3) for r in self.returns]}, '
+            f'mean {mean:.3f}, {self.steps} steps at {rate:.1f} steps/s'
+        )
+        rclpy.try_shutdown()
+
+    def publish_diagnostics(self) -> None:
+        """1 Hz status: counters, rate, foreign types on our topics."""
+        c = self.sim.counters
+        wrong = check_topic_types(self, 'action', 'std_msgs/msg/Float64MultiArray')
+        level = DiagnosticStatus.WARN if (wrong or c.rejected or c.held) else DiagnosticStatus.OK
+        if wrong:
+            self.get_logger().error(
+                f"topic 'action' also has publishers of {wrong}; only "
+                'std_msgs/msg/Float64MultiArray is read',
+                throttle_duration_sec=5.0,
+            )
+        rate = self.steps / max(time.perf_counter() - self.t0, 1e-9) if self.started else 0.0
+        self.diag_pub.publish(
+            diagnostics(
+                self,
+                [
+                    status(
+                        self,
+                        'simulation',
+                        level,
+                        'running' if self.started else 'waiting for a policy',
+                        {
+                            'episode': self.sim.episode,
+                            'step': self.sim.step,
+                            'steps': self.steps,
+                            'steps_per_s': f'{rate:.1f}',
+                            'clipped': c.clipped,
+                            'held': c.held,
+                            'rejected': c.rejected,
+                            'stale': self.stale,
+                            'foreign_types': wrong,
+                        },
+                        hardware_id=self.sim.env.spec.task,
+                    )
+                ],
+            )
+        )
+
+    def close(self) -> None:
+        """Release the simulator."""
+        self.sim.env.close()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run sspg_ros sim_bridge``."""
+    return run_node(SimBridge, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Thin rclpy helpers shared by the nodes: the shutdown idiom, parameters, messages, QoS."""

@@ -1,0 +1,169 @@
+"""
+rclpy plumbing used by every node: the shutdown idiom, QoS, parameters, messages.
+
+QoS choices (README, "Topics"): commands and observations RELIABLE keep-last 1 (a lockstep loop
+must not drop a step, and a reliable publisher still reaches best-effort subscribers), per-step
+records RELIABLE keep-last 1000 (a recorder may lag), statistics BEST_EFFORT, metadata and
+checkpoint announcements TRANSIENT_LOCAL so a late subscriber gets the last one. Every subscription
+and publisher accepts the standard QoS overrides
+(``qos_overrides./<topic>.<publisher|subscription>.<policy>`` parameters).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+import rclpy
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+CONTROL_QOS = QoSProfile(
+    depth=1,
+    history=HistoryPolicy.KEEP_LAST,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+RECORD_QOS = QoSProfile(
+    depth=1000,
+    history=HistoryPolicy.KEEP_LAST,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+STATS_QOS = QoSProfile(
+    depth=10,
+    history=HistoryPolicy.KEEP_LAST,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
+LATCHED_QOS = QoSProfile(
+    depth=1,
+    history=HistoryPolicy.KEEP_LAST,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+EVENT_QOS = QoSProfile(
+    depth=100,
+    history=HistoryPolicy.KEEP_LAST,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+
+def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+    """Init rclpy, spin the node on a multi-threaded executor, shut down cleanly; return 0."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        executor = MultiThreadedExecutor(num_threads=2)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, 'close', None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+class Throttle:
+    """Throttled logging per problem kind (rclpy throttles per call site)."""
+
+    def __init__(self, node: Node, period_s: float = 1.0) -> None:
+        self.node, self.period, self.last = node, period_s, {}
+        import time as _time
+
+        self.clock = _time.monotonic
+
+    def __call__(self, kind: str, message: str, level: str = 'warn') -> None:
+        """Log ``message`` unless one of the same ``kind`` was logged within the period."""
+        now = self.clock()
+        if now - self.last.get(kind, -1e18) >= self.period:
+            self.last[kind] = now
+            getattr(self.node.get_logger(), level)(message)
+
+
+def descriptor(
+    description: str,
+    *,
+    read_only: bool = False,
+    int_range: tuple[int, int] | None = None,
+    float_range: tuple[float, float] | None = None,
+    dynamic_typing: bool = False,
+) -> ParameterDescriptor:
+    """Build a ParameterDescriptor with a description and an optional declared range."""
+    d = ParameterDescriptor(
+        description=description, read_only=read_only, dynamic_typing=dynamic_typing
+    )
+    if int_range is not None:
+        d.integer_range = [IntegerRange(from_value=int_range[0], to_value=int_range[1], step=1)]
+    if float_range is not None:
+        d.floating_point_range = [
+            FloatingPointRange(
+                from_value=float(float_range[0]), to_value=float(float_range[1]), step=0.0
+            )
+        ]
+    return d
+
+
+def array_msg(values: Sequence[float], label: str = '') -> Float64MultiArray:
+    """Float64MultiArray with one dim; the label carries an observation/action pairing tag."""
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=label, size=len(values), stride=len(values))]
+    msg.data = [float(v) for v in values]
+    return msg
+
+
+def labelled_msg(dims: Sequence[tuple[str, int, int]], data: Sequence[float]) -> Float64MultiArray:
+    """Float64MultiArray whose dims name consecutive slices of data."""
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=n, size=s, stride=st) for n, s, st in dims]
+    msg.data = list(data)
+    return msg
+
+
+def first_label(msg: Float64MultiArray) -> str:
+    """Label of the first layout dim, '' if none."""
+    return msg.layout.dim[0].label if msg.layout.dim else ''
+
+
+def status(
+    node: Node,
+    what: str,
+    level: bytes,
+    message: str,
+    values: dict[str, Any],
+    hardware_id: str = '',
+) -> DiagnosticStatus:
+    """One DiagnosticStatus named '<node>: <what>' (level is bytes: DiagnosticStatus.OK etc.)."""
+    return DiagnosticStatus(
+        level=level,
+        name=f'{node.get_name()}: {what}',
+        message=message,
+        hardware_id=hardware_id,
+        values=[KeyValue(key=k, value=str(v)) for k, v in values.items()],
+    )
+
+
+def diagnostics(node: Node, statuses: list[DiagnosticStatus]) -> DiagnosticArray:
+    """Wrap statuses in a DiagnosticArray stamped with the node's clock."""
+    arr = DiagnosticArray()
+    arr.header.stamp = node.get_clock().now().to_msg()
+    arr.status = statuses
+    return arr
+
+
+def check_topic_types(node: Node, topic: str, expected: str) -> list[str]:
+    """Return the types other publishers offer on ``topic`` that are not ``expected``."""
+    name = node.resolve_topic_name(topic)
+    return sorted(
+        {i.topic_type for i in node.get_publishers_info_by_topic(name) if i.topic_type != expected}
+    )

@@ -1,0 +1,127 @@
+"""
+The per-step transition record: a self-describing Float64MultiArray (ROS-free codec).
+
+``layout.dim`` names consecutive slices of ``data``, in this order::
+
+observation[n] action[d] reward[1] next_observation[n] terminated[1] truncated[1] episode[1]
+step[1]
+
+so any MCAP reader can rebuild (s, a, r, s′, terminated, truncated) exactly; ``episode`` and
+``step`` (the 0-based step within the episode) let a reader detect a lost record instead of
+mis-pairing. Each dim's ``size`` is the slice length and ``stride`` the remaining length from that
+slice on (the ROS convention). The same tag scheme pairs observations and actions: ``tag(episode,
+step)`` is written as the label of an observation's only dim, and a policy echoes it in the label
+of its action.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Any, Sequence
+
+import numpy as np
+
+FIELDS = (
+    'observation',
+    'action',
+    'reward',
+    'next_observation',
+    'terminated',
+    'truncated',
+    'episode',
+    'step',
+)
+
+
+class TransitionError(ValueError):
+    """A transition record that cannot be decoded; the message names the field."""
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One environment step as recorded."""
+
+    observation: np.ndarray
+    action: np.ndarray
+    reward: float
+    next_observation: np.ndarray
+    terminated: bool
+    truncated: bool
+    episode: int
+    step: int
+
+
+def encode(t: Transition) -> tuple[list[tuple[str, int, int]], list[float]]:
+    """Return ((label, size, stride) per dim, data) for a Float64MultiArray."""
+    parts = [
+        np.asarray(t.observation, np.float64).ravel(),
+        np.asarray(t.action, np.float64).ravel(),
+        [t.reward],
+        np.asarray(t.next_observation, np.float64).ravel(),
+        [float(t.terminated)],
+        [float(t.truncated)],
+        [float(t.episode)],
+        [float(t.step)],
+    ]
+    sizes = [len(p) for p in parts]
+    dims, remaining = [], sum(sizes)
+    for name, size in zip(FIELDS, sizes):
+        dims.append((name, size, remaining))
+        remaining -= size
+    data = np.concatenate([np.asarray(p, np.float64) for p in parts]).tolist()
+    return dims, data
+
+
+def decode(dims: Sequence[Any], data: Sequence[float]) -> Transition:
+    """Rebuild a Transition from layout dims (objects with .label and .size) and data."""
+    labels = [str(d.label) for d in dims]
+    if labels != list(FIELDS):
+        raise TransitionError(f'transition layout labels are {labels}, expected {list(FIELDS)}')
+    x = np.asarray(data, dtype=np.float64)
+    sizes = [int(d.size) for d in dims]
+    if sum(sizes) != len(x):
+        raise TransitionError(
+            f'transition layout sizes sum to {sum(sizes)}, data has {len(x)} values'
+        )
+    for name, size in zip(FIELDS[2:], sizes[2:]):
+        if size != 1:
+            raise TransitionError(f'transition field {name!r} has size {size}, expected 1')
+    if sizes[0] != sizes[3]:
+        raise TransitionError(f'observation size {sizes[0]} != next_observation size {sizes[3]}')
+    bounds = np.cumsum([0] + sizes)
+    part = [x[bounds[i]:bounds[i + 1]] for i in range(len(FIELDS))]
+    for name, values in zip(FIELDS, part):
+        if not np.isfinite(values).all():
+            raise TransitionError(f'transition field {name!r} holds non-finite values')
+    return Transition(
+        part[0],
+        part[1],
+        float(part[2][0]),
+        part[3],
+        bool(part[4][0]),
+        bool(part[5][0]),
+        int(part[6][0]),
+        int(part[7][0]),
+    )
+
+
+def tag(episode: int, step: int) -> str:
+    """Label pairing an observation with the action chosen for it."""
+    return f'e{episode}s{step}'
+
+
+def parse_tag(label: str) -> tuple[int, int] | None:
+    """Inverse of ``tag``; None if the label is not a tag."""
+    if not label.startswith('e') or 's' not in label:
+        return None
+    ep, _, st = label[1:].partition('s')
+    try:
+        return int(ep), int(st)
+    except ValueError:
+        return None
+
+
+def finite(values: Sequence[float]) -> bool:
+    """Whether every value is a finite float."""
+    return all(math.isfinite(v) for v in values)

@@ -1,0 +1,271 @@
+"""
+policy_node and sim_bridge as installed by colcon, run as real processes over real DDS on loopback.
+
+Each test uses its own ROS domain; every wait is on a message, a service answer or a process exit.
+"""
+
+import json
+import os
+from pathlib import Path
+
+from ament_index_python.packages import get_package_prefix
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+import pytest
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+import rclpy.qos
+from ros_harness import colcon_install, next_domain, Probe, Process
+from sspg_ros.config import Config
+from sspg_ros.core.checkpoint import load_actor
+from sspg_ros.envs import make_env
+from sspg_ros.envs.stepper import EnvStepper, run_episodes
+from sspg_ros.ros.common import array_msg, CONTROL_QOS, LATCHED_QOS, STATS_QOS
+from sspg_ros.training import Trainer
+from std_msgs.msg import Float64, Float64MultiArray, String
+from std_srvs.srv import Trigger
+
+TASK = 'InvertedPendulum-v5'
+
+
+@pytest.fixture(scope='module')
+def install(tmp_path_factory):
+    """Build a colcon install tree of this package."""
+    return colcon_install(tmp_path_factory.mktemp('colcon'))
+
+
+@pytest.fixture()
+def domain():
+    return next_domain()
+
+
+@pytest.fixture()
+def probe(domain):
+    p = Probe(domain)
+    yield p
+    p.close()
+
+
+@pytest.fixture()
+def procs():
+    started = []
+    yield started
+    for p in started:
+        p.stop()
+
+
+def shipped_checkpoint(install: Path) -> Path:
+    return install / 'share' / 'sspg_ros' / 'checkpoints' / 'inverted_pendulum_sspg'
+
+
+def test_install_layout_is_what_ros2_run_uses(install, monkeypatch):
+    previous = os.environ.get('AMENT_PREFIX_PATH', '')
+    monkeypatch.setenv('AMENT_PREFIX_PATH', f'{install}{os.pathsep}{previous}')
+    assert Path(get_package_prefix('sspg_ros')) == install
+    for exe in ('policy_node', 'sim_bridge', 'sspg_train'):
+        path = install / 'lib' / 'sspg_ros' / exe
+        assert path.is_file() and os.access(path, os.X_OK), path
+    share = install / 'share' / 'sspg_ros'
+    assert (share / 'launch' / 'closed_loop.launch.py').is_file()
+    assert (share / 'config' / 'policy_node.yaml').is_file()
+    assert (shipped_checkpoint(install) / 'meta.json').is_file()
+    marker = install / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'sspg_ros'
+    assert marker.is_file()
+
+
+def test_closed_loop_matches_in_process_evaluation(install, domain, probe, procs, tmp_path):
+    returns = probe.subscribe(Float64, 'episode_return', rclpy.qos.QoSProfile(depth=100))
+    stats = probe.subscribe(Float64MultiArray, '/policy_node/reasoning', STATS_QOS)
+    sim = Process(
+        install,
+        'sim_bridge',
+        {'env': TASK, 'episodes': 2, 'seed': 3, 'action_timeout_ms': 600000.0},
+        domain,
+        tmp_path,
+    )
+    pol = Process(install, 'policy_node', {'max_steps': 4}, domain, tmp_path)
+    procs += [sim, pol]
+    probe.wait_for(lambda: len(returns) >= 2, 240, 'two episode returns from sim_bridge')
+    assert sim.wait(60) == 0, sim.output()
+    assert 'done: 2 episodes' in sim.output()
+    assert stats and max(m.data[0] for m in stats) <= 4
+    # the same checkpoint, seed and budget in one process
+    actor, _ = load_actor(shipped_checkpoint(install))
+    stepper = EnvStepper(make_env(TASK), seed=3)
+    expected, _ = run_episodes(
+        stepper, lambda o: actor.act(o, 'eval', max_steps=4, min_steps=2, threshold=1.1)[0], 2
+    )
+    got = [m.data for m in returns[:2]]
+    assert np.allclose(got, expected, rtol=1e-9, atol=1e-9), (got, expected)
+
+
+def _set(probe, node, name, value):
+    p = Parameter(name=name)
+    if isinstance(value, bool):
+        p.value = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+    elif isinstance(value, int):
+        p.value = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
+    elif isinstance(value, float):
+        p.value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+    else:
+        p.value = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+    return probe.call(
+        SetParameters, f'/{node}/set_parameters', SetParameters.Request(parameters=[p])
+    ).results[0]
+
+
+def _decide(probe, pub, actions, stats, obs, label):
+    n = len(stats)
+    pub.publish(array_msg(obs, label))
+    probe.wait_for(lambda: len(stats) > n and len(actions) > n, 60, f'an action for {label}')
+    return actions[-1], stats[-1]
+
+
+def test_budget_parameters_reset_and_bad_input(install, domain, probe, procs, tmp_path):
+    actions = probe.subscribe(Float64MultiArray, 'action', CONTROL_QOS)
+    stats = probe.subscribe(Float64MultiArray, '/policy_node/reasoning', STATS_QOS)
+    diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=50))
+    metadata = probe.subscribe(String, '/policy_node/metadata', LATCHED_QOS)
+    pub = probe.node.create_publisher(Float64MultiArray, 'observation', CONTROL_QOS)
+    # min_steps = max_steps makes every decision use exactly that many steps
+    pol = Process(install, 'policy_node', {'max_steps': 4, 'min_steps': 4}, domain, tmp_path)
+    procs.append(pol)
+    probe.wait_for(lambda: metadata and pub.get_subscription_count() > 0, 120, 'policy metadata')
+    meta = json.loads(metadata[-1].data)
+    assert (meta['task'], meta['obs_dim'], meta['action_dim']) == (TASK, 4, 1)
+    obs = [0.01, -0.02, 0.03, 0.0]
+    action, st = _decide(probe, pub, actions, stats, obs, 'e0s0')
+    assert st.data[0] == 4 and action.layout.dim[0].label == 'e0s0'
+    assert -3.0 <= action.data[0] <= 3.0
+    # invalid values are refused with a reason
+    for name, value, reason in (
+        ('max_steps', 2, 'min_steps=4 exceeds max_steps=2'),
+        ('psrf_threshold', 0.5, 'psrf_threshold out of range'),
+        ('psrf_threshold', 1.0, 'psrf_threshold=1.0 must be'),
+        ('max_steps', -1, 'max_steps out of range'),
+    ):
+        result = _set(probe, 'policy_node', name, value)
+        assert not result.successful and reason in result.reason, (name, result.reason)
+    # a run-time change of the budget takes effect on the next action
+    assert _set(probe, 'policy_node', 'min_steps', 2).successful
+    assert _set(probe, 'policy_node', 'max_steps', 2).successful
+    _, st = _decide(probe, pub, actions, stats, obs, 'e0s1')
+    assert st.data[0] == 2
+    # ~/reset re-draws the memory
+    generation = stats[-1].data[3]
+    assert probe.call(Trigger, '/policy_node/reset', Trigger.Request()).success
+    _, st = _decide(probe, pub, actions, stats, obs, 'e0s2')
+    assert st.data[3] == generation + 1
+    # bad observations: counted, never acted on, the node stays up
+
+    def diag_value(key):
+        for arr in diags[::-1]:
+            for s in arr.status:
+                if s.name == 'policy_node: policy':
+                    return {kv.key: kv.value for kv in s.values}.get(key)
+        return None
+
+    n_actions = len(actions)
+    for i, bad in enumerate(([1.0, 2.0], [float('nan'), 0.0, 0.0, 0.0])):
+        pub.publish(array_msg(bad, f'e0s{3 + i}'))  # keep-last 1: one at a time
+        probe.wait_for(
+            lambda: diag_value('rejected_observations') == str(i + 1),
+            60,
+            f'diagnostics counting {i + 1} rejected observations',
+        )
+    other = Probe(domain)  # another participant: DDS refuses two types on one topic in one
+    wrong_type = other.node.create_publisher(String, 'observation', CONTROL_QOS)
+    wrong_type.publish(String(data='not an observation'))
+    probe.wait_for(
+        lambda: 'std_msgs/msg/String' in (diag_value('foreign_types') or ''),
+        60,
+        'diagnostics naming the foreign type on observation',
+    )
+    other.close()
+    assert len(actions) == n_actions
+    log = pol.output()
+    assert 'observation has 2 values, the policy expects 4' in log
+    assert 'observation[0] = nan is not finite' in log
+    _, st = _decide(probe, pub, actions, stats, obs, 'e0s5')
+    assert pol.alive() and all(np.isfinite(a.data).all() for a in actions)
+
+
+def test_checkpoints_missing_mismatched_and_announced(install, domain, probe, procs, tmp_path):
+    metadata = probe.subscribe(String, '/policy_node/metadata', LATCHED_QOS)
+    diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=50))
+    missing = tmp_path / 'no_such_checkpoint'
+    pol = Process(install, 'policy_node', {'checkpoint': str(missing)}, domain, tmp_path)
+    procs.append(pol)
+    probe.wait_for(
+        lambda: any(s.message == 'no policy loaded' for a in diags for s in a.status),
+        120,
+        'diagnostics reporting no policy',
+    )
+    assert pol.alive() and str(missing) in pol.output()
+    # a checkpoint for another task is refused with the field at fault
+    bandit = _train(tmp_path / 'bandit', 'bandit-3goal-2d')
+    assert _set(probe, 'policy_node', 'checkpoint', str(shipped_checkpoint(install))).successful
+    probe.wait_for(lambda: metadata, 60, 'metadata after loading')
+    result = _set(probe, 'policy_node', 'checkpoint', str(bandit))
+    assert not result.successful and 'spec.obs_dim' in result.reason
+    # an announcement on `checkpoint` (what trainer_node publishes) is loaded while running
+    other = _train(tmp_path / 'ip', TASK)
+    announce = probe.node.create_publisher(String, 'checkpoint', LATCHED_QOS)
+    announce.publish(String(data=str(other)))
+    probe.wait_for(
+        lambda: json.loads(metadata[-1].data)['checkpoint'] == str(other.resolve()),
+        60,
+        'metadata of the announced checkpoint',
+    )
+    assert pol.alive()
+
+
+def _train(out, task):
+    cfg = Config().replace('network', hidden_dim=16).replace('agent', num_critics=2, batch_size=8)
+    cfg = cfg.replace(
+        'train',
+        env=task,
+        total_steps=20,
+        random_steps=10,
+        learning_starts=10,
+        updates_per_step=1,
+        eval_every=20,
+        eval_episodes=1,
+    )
+    Trainer(cfg, out, resume=False, log=lambda s: None).run(progress=False)
+    return out / 'checkpoint'
+
+
+def test_sim_bridge_clips_and_rejects_bad_actions(install, domain, probe, procs, tmp_path):
+    observations = probe.subscribe(Float64MultiArray, 'observation', CONTROL_QOS)
+    records = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=100))
+    act = probe.node.create_publisher(Float64MultiArray, 'action', CONTROL_QOS)
+    sim = Process(
+        install, 'sim_bridge', {'env': TASK, 'action_timeout_ms': 600000.0}, domain, tmp_path
+    )
+    procs.append(sim)
+    probe.wait_for(lambda: observations, 120, 'the first observation')
+    for i, value in enumerate(([10.0], [float('nan')], [0.5, 0.5], [0.25])):
+        label = observations[-1].layout.dim[0].label
+        n, m = len(records), len(observations)
+        act.publish(array_msg(value, label))
+        # the transition, then the next observation (whose label the next action must echo)
+        probe.wait_for(lambda: len(records) > n and len(observations) > m, 60,
+                       f'the transition and observation after action {i}')
+    applied = [r.data[4] for r in records[:4]]  # InvertedPendulum: obs 4, then the action
+    assert applied == [3.0, 0.0, 0.0, 0.25]
+    log = sim.output()
+    assert 'clipped' in log and 'is not finite' in log and 'action has 2 values' in log
+    assert [r.layout.dim[i].label for r in records[:1] for i in range(8)] == [
+        'observation',
+        'action',
+        'reward',
+        'next_observation',
+        'terminated',
+        'truncated',
+        'episode',
+        'step',
+    ]
+    index = [(int(r.data[-2]), int(r.data[-1]), r.data[-4] or r.data[-3]) for r in records[:4]]
+    for (ep, st, done), (ep2, st2, _) in zip(index, index[1:]):
+        assert (ep2, st2) == ((ep + 1, 0) if done else (ep, st + 1))
