@@ -13,4 +13,6 @@ if [ "${1:-}" = "--test" ]; then
 else
   .venv/bin/python -m pip install -q -r requirements.txt
 fi
+# the package itself, editable, so scripts and benchmarks import it from any directory
+.venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
 .venv/bin/python -c "import torch, mujoco, dm_control, gymnasium, rclpy; print('sspg_ros venv ready: torch', torch.__version__)"

@@ -58,8 +58,6 @@ class Budget:
             raise ValueError(f'max_steps={self.max_steps} must be >= 0 (0: adaptive up to 16)')
         if self.min_steps < 2:
             raise ValueError(f'min_steps={self.min_steps} must be >= 2 (the PSRF needs 2 steps)')
-        if self.max_steps and self.min_steps > self.max_steps:
-            raise ValueError(f'min_steps={self.min_steps} exceeds max_steps={self.max_steps}')
         if not (self.psrf_threshold > 1.0 and math.isfinite(self.psrf_threshold)):
             raise ValueError(f'psrf_threshold={self.psrf_threshold} must be a finite value > 1')
         if not (self.deadline_ms >= 0.0 and math.isfinite(self.deadline_ms)):
@@ -130,7 +128,7 @@ def default_checkpoint() -> Path:
             return (
                 Path(get_package_share_directory('sspg_ros')) / 'checkpoints' / DEFAULT_CHECKPOINT
             )
-        except (PackageNotFoundError, ValueError, KeyError):
+        except (PackageNotFoundError, ValueError, KeyError, OSError):
             pass
     except ImportError:
         pass

@@ -15,12 +15,12 @@ import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 import rclpy.qos
-from ros_harness import colcon_install, next_domain, Probe, Process
 from sspg_ros.config import Config
 from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.envs import make_env
 from sspg_ros.envs.stepper import EnvStepper, run_episodes
 from sspg_ros.ros.common import array_msg, CONTROL_QOS, LATCHED_QOS, STATS_QOS
+from sspg_ros.ros.harness import colcon_install, next_domain, Probe, Process
 from sspg_ros.training import Trainer
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
@@ -128,9 +128,16 @@ def test_budget_parameters_reset_and_bad_input(install, domain, probe, procs, tm
     metadata = probe.subscribe(String, '/policy_node/metadata', LATCHED_QOS)
     pub = probe.node.create_publisher(Float64MultiArray, 'observation', CONTROL_QOS)
     # min_steps = max_steps makes every decision use exactly that many steps
-    pol = Process(install, 'policy_node', {'max_steps': 4, 'min_steps': 4}, domain, tmp_path)
+    pol = Process(
+        install,
+        'policy_node',
+        {'max_steps': 4, 'min_steps': 4, 'deadline_ms': -5.0},
+        domain,
+        tmp_path,
+    )
     procs.append(pol)
     probe.wait_for(lambda: metadata and pub.get_subscription_count() > 0, 120, 'policy metadata')
+    assert 'parameter deadline_ms' in pol.output()  # out of range at start: default, logged
     meta = json.loads(metadata[-1].data)
     assert (meta['task'], meta['obs_dim'], meta['action_dim']) == (TASK, 4, 1)
     obs = [0.01, -0.02, 0.03, 0.0]
@@ -139,15 +146,14 @@ def test_budget_parameters_reset_and_bad_input(install, domain, probe, procs, tm
     assert -3.0 <= action.data[0] <= 3.0
     # invalid values are refused with a reason
     for name, value, reason in (
-        ('max_steps', 2, 'min_steps=4 exceeds max_steps=2'),
+        ('num_chains', 1, 'num_chains out of range'),
         ('psrf_threshold', 0.5, 'psrf_threshold out of range'),
         ('psrf_threshold', 1.0, 'psrf_threshold=1.0 must be'),
         ('max_steps', -1, 'max_steps out of range'),
     ):
         result = _set(probe, 'policy_node', name, value)
         assert not result.successful and reason in result.reason, (name, result.reason)
-    # a run-time change of the budget takes effect on the next action
-    assert _set(probe, 'policy_node', 'min_steps', 2).successful
+    # a run-time change of the budget takes effect on the next action (the cap wins over min)
     assert _set(probe, 'policy_node', 'max_steps', 2).successful
     _, st = _decide(probe, pub, actions, stats, obs, 'e0s1')
     assert st.data[0] == 2
@@ -250,8 +256,11 @@ def test_sim_bridge_clips_and_rejects_bad_actions(install, domain, probe, procs,
         n, m = len(records), len(observations)
         act.publish(array_msg(value, label))
         # the transition, then the next observation (whose label the next action must echo)
-        probe.wait_for(lambda: len(records) > n and len(observations) > m, 60,
-                       f'the transition and observation after action {i}')
+        probe.wait_for(
+            lambda: len(records) > n and len(observations) > m,
+            60,
+            f'the transition and observation after action {i}',
+        )
     applied = [r.data[4] for r in records[:4]]  # InvertedPendulum: obs 4, then the action
     assert applied == [3.0, 0.0, 0.0, 0.25]
     log = sim.output()

@@ -19,6 +19,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sspg_ros import transition
@@ -49,7 +50,30 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 import torch
 
-BUDGET_PARAMS = ('max_steps', 'min_steps', 'psrf_threshold', 'deadline_ms', 'num_chains')
+# name: (default, description, descriptor ranges); all are live (a set applies to the next action)
+BUDGET_PARAMS = {
+    'max_steps': (
+        0,
+        'reasoning-step cap (wins over min_steps); 0: adaptive up to the ' "checkpoint's max (16)",
+        {'int_range': (0, 256)},
+    ),
+    'min_steps': (
+        2,
+        'fewest reasoning steps before the PSRF may stop (below the cap)',
+        {'int_range': (2, 256)},
+    ),
+    'psrf_threshold': (
+        1.1,
+        'stop reasoning once the PSRF is below this (> 1)',
+        {'float_range': (1.0, 100.0), 'dynamic_typing': True},
+    ),
+    'deadline_ms': (
+        0.0,
+        'wall-clock budget per decision, after which the current beliefs are ' 'used; 0: none',
+        {'float_range': (0.0, 10000.0), 'dynamic_typing': True},
+    ),
+    'num_chains': (64, 'parallel chains M', {'int_range': (2, 4096)}),
+}
 
 
 class PolicyNode(Node):
@@ -57,68 +81,30 @@ class PolicyNode(Node):
 
     def __init__(self) -> None:
         super().__init__('policy_node')
-        p = self.declare_parameter
-        self.path = p(
+        self.path = self._declare(
             'checkpoint',
             '',
-            descriptor(
-                'checkpoint directory; empty: the one shipped in share/sspg_ros/checkpoints'
-            ),
-        ).value
-        self.mode = p(
+            'checkpoint directory; empty: the one ' 'shipped in share/sspg_ros/checkpoints',
+        )
+        self.mode = self._declare(
             'mode',
             'eval',
-            descriptor(
-                "'eval': evaluation memory, N̂ fixed; 'explore': exploration memory, N̂ updated",
-                read_only=True,
-            ),
-        ).value
-        threads = p(
-            'torch_threads',
-            1,
-            descriptor('torch intra-op threads', read_only=True, int_range=(1, 64)),
-        ).value
-        budget = Budget(
-            max_steps=p(
-                'max_steps',
-                0,
-                descriptor(
-                    'reasoning-step clip; 0: adaptive up to the checkpoint max (16)',
-                    int_range=(0, 256),
-                ),
-            ).value,
-            min_steps=p(
-                'min_steps', 2, descriptor('fewest reasoning steps', int_range=(2, 256))
-            ).value,
-            psrf_threshold=float(
-                p(
-                    'psrf_threshold',
-                    1.1,
-                    descriptor(
-                        'stop reasoning once the PSRF is below this (> 1)',
-                        float_range=(1.0, 100.0),
-                        dynamic_typing=True,
-                    ),
-                ).value
-            ),
-            deadline_ms=float(
-                p(
-                    'deadline_ms',
-                    0.0,
-                    descriptor(
-                        'wall-clock budget per decision, then the current beliefs are used; '
-                        '0: none',
-                        float_range=(0.0, 10000.0),
-                        dynamic_typing=True,
-                    ),
-                ).value
-            ),
-            num_chains=p(
-                'num_chains', 64, descriptor('parallel chains M', int_range=(2, 4096))
-            ).value,
+            "'eval': evaluation memory, N̂ fixed; " "'explore': exploration memory, N̂ updated",
+            read_only=True,
         )
-        budget.validate()
-        self.budget = budget
+        threads = self._declare(
+            'torch_threads', 1, 'torch intra-op threads', read_only=True, int_range=(1, 64)
+        )
+        values = {
+            name: self._declare(name, default, text, **kw)
+            for name, (default, text, kw) in BUDGET_PARAMS.items()
+        }
+        try:
+            self.budget = Budget(**values)
+            self.budget.validate()
+        except ValueError as e:
+            self.get_logger().error(f'reasoning budget {values} refused ({e}); using the defaults')
+            self.budget = Budget()
         if self.mode not in ('eval', 'explore'):
             raise ValueError(f"parameter mode={self.mode!r}: expected 'eval' or 'explore'")
         torch.set_num_threads(threads)
@@ -153,6 +139,16 @@ class PolicyNode(Node):
         self.create_service(Trigger, '~/reload', self.on_reload, callback_group=admin)
         self.create_timer(1.0, self.publish_diagnostics, callback_group=admin)
         self.add_on_set_parameters_callback(self.on_parameters)
+
+    def _declare(self, name: str, default: object, text: str, **kw: object) -> object:
+        """Declare a parameter; an invalid override is logged and replaced by the default."""
+        try:
+            return self.declare_parameter(name, default, descriptor(text, **kw)).value
+        except (InvalidParameterTypeException, InvalidParameterValueException) as e:
+            self.get_logger().error(f'parameter {name}: {e}; using the default {default!r}')
+            return self.declare_parameter(
+                name, default, descriptor(text, **kw), ignore_override=True
+            ).value
 
     # ----- checkpoints -----
 

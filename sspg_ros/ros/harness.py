@@ -1,5 +1,5 @@
 """
-Harness for node tests: a colcon install tree, installed executables, a probe node.
+Harness for node tests and benchmarks: a colcon install tree, installed executables, a probe.
 
 Every test gets its own ROS domain and discovery stays on loopback. Waits are on events (a message,
 a process exit) with generous timeouts, never on sleeps.
@@ -19,7 +19,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 VENV = REPO / '.venv'
 _domains = itertools.count(int(os.environ.get('SSPG_TEST_DOMAIN_BASE', '60')) + os.getpid() % 20)
 
@@ -140,6 +140,7 @@ class Probe:
         except Exception as e:  # noqa: B902 - a shutdown race ends the spin thread
             if self.context.ok():
                 import traceback
+
                 traceback.print_exc()
                 raise e
 
