@@ -32,6 +32,8 @@ from sspg_ros.core.replay import ReplayBuffer
 from sspg_ros.envs import Env, make_env
 import torch
 
+# settings a resumed run may change (extend a run, or stop it at a threshold)
+RESUMABLE_CHANGES = ('total_steps', 'stop_at_return')
 COLUMNS = [
     'env_steps',
     'eval_return',
@@ -115,7 +117,7 @@ class Trainer:
                 f'{s}.{k}'
                 for s, sec in self.cfg.to_dict().items()
                 for k, v in sec.items()
-                if stored.to_dict()[s][k] != v and not (s == 'train' and k == 'total_steps')
+                if stored.to_dict()[s][k] != v and not (s == 'train' and k in RESUMABLE_CHANGES)
             ]
             if diff:
                 raise CheckpointError(

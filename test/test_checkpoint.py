@@ -12,7 +12,7 @@ from sspg_ros.training import Trainer
 
 
 def _cfg(steps=60, **train):
-    cfg = load_config('config/bandit.yaml')
+    cfg = load_config('config/bandit.yaml').replace('agent', learn_alpha=True)  # α state too
     return cfg.replace(
         'train',
         total_steps=steps,

@@ -220,7 +220,7 @@ class Agent:
         ):
             for i, st in opt.state_dict()['state'].items():
                 for k, v in st.items():
-                    t[f'{name}.{i}.{k}'] = v.reshape(-1) if v.dim() == 0 else v
+                    t[f'{name}.{i}.{k}'] = v
         for name, gen in (
             ('init_gen', self.init_gen),
             ('act_gen', self.act_gen),
@@ -258,11 +258,14 @@ class Agent:
             ('alpha_opt', self.alpha_opt),
         ):
             sd = opt.state_dict()
+            params = [p for g in opt.param_groups for p in g['params']]
             state: dict[int, dict[str, Tensor]] = {}
             for key, v in tensors.items():
                 if key.startswith(name + '.'):
                     _, i, k = key.split('.', 2)
-                    state.setdefault(int(i), {})[k] = v.reshape(()) if k == 'step' else v
+                    if k != 'step':  # moments have their parameter's shape (format 1 had [1])
+                        v = v.reshape(params[int(i)].shape)
+                    state.setdefault(int(i), {})[k] = v
             sd['state'] = state
             opt.load_state_dict(sd)
         for name, gen in (

@@ -185,9 +185,9 @@ class PolicyNode(Node):
         return None
 
     def on_announcement(self, msg: String) -> None:
-        """Load a checkpoint path announced by a trainer."""
+        """Load a checkpoint path announced by a trainer, on a thread: ticks go on meanwhile."""
         if msg.data and msg.data != self.path:
-            self.load(msg.data)
+            threading.Thread(target=self.load, args=(msg.data,), daemon=True).start()
 
     def on_reload(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """Reload the checkpoint at the current path (e.g. rewritten in place)."""

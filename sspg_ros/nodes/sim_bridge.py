@@ -116,6 +116,7 @@ class SimBridge(Node):
         self.latest: list[float] | None = None
         self.waiting_since: float | None = None
         self.started = False
+        self.connected = False  # an action has arrived (lockstep startup handshake)
         self.sim_time_ns = 0
         self.steps, self.returns, self.t0 = 0, [], time.perf_counter()
         self.stale = 0
@@ -146,18 +147,19 @@ class SimBridge(Node):
             self.warn(*problem)
         out = self.sim.apply(a)
         self.steps += 1
+        done = out.episode_return is not None
+        last = done and self.episodes and len(self.returns) + 1 >= self.episodes
+        if not last:  # the next observation first: the policy reasons while the rest goes out
+            if self.mode == 'lockstep':
+                self.publish_observation()
+            else:
+                self.obs_pub.publish(array_msg(self.sim.obs, transition.tag(self.sim.episode,
+                                                                            self.sim.step)))
         self.publish_step(out)
-        if out.episode_return is not None:
+        if done:
             self.returns.append(out.episode_return)
-            if self.episodes and len(self.returns) >= self.episodes:
+            if last:
                 self.finish()
-                return
-        if self.mode == 'lockstep':
-            self.publish_observation()
-        else:
-            self.obs_pub.publish(
-                array_msg(self.sim.obs, transition.tag(self.sim.episode, self.sim.step))
-            )
 
     def publish_step(self, out: StepOutcome) -> None:
         """Per-step topics, /clock and the self-describing transition record."""
@@ -185,10 +187,16 @@ class SimBridge(Node):
                 self.started, self.t0 = True, time.perf_counter()
                 self.publish_observation()
             return
-        if (
-            self.waiting_since is not None
-            and (time.perf_counter() - self.waiting_since) * 1e3 > self.timeout
-        ):
+        if self.waiting_since is None:
+            return
+        waited = time.perf_counter() - self.waiting_since
+        if not self.connected and waited > 0.25:
+            # discovery is asymmetric: the policy's reader may match after our first sample went
+            # out. Until the first action arrives, resend the (same-tag) observation.
+            self.obs_pub.publish(array_msg(self.sim.obs, transition.tag(self.sim.episode,
+                                                                        self.sim.step)))
+            self.waiting_since = time.perf_counter()
+        elif waited * 1e3 > self.timeout:
             self.step(None)
 
     def realtime_tick(self) -> None:
@@ -213,6 +221,8 @@ class SimBridge(Node):
             )
             return
         self.waiting_since = None
+        if not self.connected:
+            self.connected, self.t0, self.steps = True, time.perf_counter(), 0
         self.step(list(msg.data))
 
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

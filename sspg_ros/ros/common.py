@@ -16,7 +16,7 @@ from typing import Any, Callable, Sequence
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -53,13 +53,24 @@ EVENT_QOS = QoSProfile(
 )
 
 
+def make_executor() -> Executor:
+    """
+    Return a single-threaded executor.
+
+    rclpy's multi-threaded executor costs milliseconds per callback, which cut a lockstep loop's
+    rate by half or more (measured); rclpy.experimental.EventsExecutor (Jazzy) stalled the closed
+    loop. Slow work (checkpoint loading) runs on plain threads instead.
+    """
+    return SingleThreadedExecutor()
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """Init rclpy, spin the node on a multi-threaded executor, shut down cleanly; return 0."""
     rclpy.init(args=args)
     node = None
     try:
         node = factory()
-        executor = MultiThreadedExecutor(num_threads=2)
+        executor = make_executor()
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
