@@ -48,7 +48,7 @@ def rss_kib(pid: int) -> int:
 
 
 def in_process_rate(ckpt: Path, max_steps: int, seconds: float) -> float:
-    """Steps per second of the same loop in one process."""
+    """Return the steps per second of the same loop in one process."""
     actor, _ = load_actor(ckpt)
     stepper = EnvStepper(make_env(TASK), seed=0)
 

@@ -15,6 +15,7 @@ import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 import rclpy.qos
+from sspg_ros import transition
 from sspg_ros.config import Config
 from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.envs import make_env
@@ -265,16 +266,9 @@ def test_sim_bridge_clips_and_rejects_bad_actions(install, domain, probe, procs,
     assert applied == [3.0, 0.0, 0.0, 0.25]
     log = sim.output()
     assert 'clipped' in log and 'is not finite' in log and 'action has 2 values' in log
-    assert [r.layout.dim[i].label for r in records[:1] for i in range(8)] == [
-        'observation',
-        'action',
-        'reward',
-        'next_observation',
-        'terminated',
-        'truncated',
-        'episode',
-        'step',
-    ]
+    assert [d.label for d in records[0].layout.dim] == list(transition.FIELDS)
+    decoded = transition.decode(records[0].layout.dim, records[0].data)
+    assert decoded.action.tolist() == [3.0] and (decoded.episode, decoded.step) == (0, 0)
     index = [(int(r.data[-2]), int(r.data[-1]), r.data[-4] or r.data[-3]) for r in records[:4]]
     for (ep, st, done), (ep2, st2, _) in zip(index, index[1:]):
         assert (ep2, st2) == ((ep + 1, 0) if done else (ep, st + 1))
