@@ -75,28 +75,37 @@ def test_install_layout_is_what_ros2_run_uses(install, monkeypatch):
 
 
 def test_closed_loop_matches_in_process_evaluation(install, domain, probe, procs, tmp_path):
+    episodes = 4
     returns = probe.subscribe(Float64, 'episode_return', rclpy.qos.QoSProfile(depth=100))
     stats = probe.subscribe(Float64MultiArray, '/policy_node/reasoning', STATS_QOS)
     sim = Process(
         install,
         'sim_bridge',
-        {'env': TASK, 'episodes': 2, 'seed': 3, 'action_timeout_ms': 600000.0},
+        {'env': TASK, 'episodes': episodes, 'seed': 3, 'action_timeout_ms': 600000.0},
         domain,
         tmp_path,
     )
-    pol = Process(install, 'policy_node', {'max_steps': 4}, domain, tmp_path)
-    procs += [sim, pol]
-    probe.wait_for(lambda: len(returns) >= 2, 240, 'two episode returns from sim_bridge')
+    procs.append(sim)
+    # the bridge waits for a policy; start it once the probe has discovered the bridge, so no
+    # episode_return is published before the probe's subscription matched
+    probe.wait_for(
+        lambda: probe.node.count_publishers('/episode_return') > 0, 120, 'sim_bridge on the graph'
+    )
+    procs.append(Process(install, 'policy_node', {'max_steps': 4}, domain, tmp_path))
+    probe.wait_for(lambda: len(returns) >= episodes, 240, f'{episodes} episode returns')
     assert sim.wait(60) == 0, sim.output()
-    assert 'done: 2 episodes' in sim.output()
+    assert f'done: {episodes} episodes' in sim.output()
+    # ~/reasoning is best effort and its subscription may match after the first actions
     assert stats and max(m.data[0] for m in stats) <= 4
     # the same checkpoint, seed and budget in one process
     actor, _ = load_actor(shipped_checkpoint(install))
     stepper = EnvStepper(make_env(TASK), seed=3)
     expected, _ = run_episodes(
-        stepper, lambda o: actor.act(o, 'eval', max_steps=4, min_steps=2, threshold=1.1)[0], 2
+        stepper,
+        lambda o: actor.act(o, 'eval', max_steps=4, min_steps=2, threshold=1.1)[0],
+        episodes,
     )
-    got = [m.data for m in returns[:2]]
+    got = [m.data for m in returns[:episodes]]
     assert np.allclose(got, expected, rtol=1e-9, atol=1e-9), (got, expected)
 
 
