@@ -84,8 +84,8 @@ def decode(dims: Sequence[Any], data: Sequence[float]) -> Transition:
         raise TransitionError(
             f'transition layout sizes sum to {sum(sizes)}, data has {len(x)} values'
         )
-    for name, size in zip(FIELDS[2:], sizes[2:]):
-        if size != 1:
+    for name, size in zip(FIELDS, sizes):
+        if name not in ('observation', 'action', 'next_observation') and size != 1:
             raise TransitionError(f'transition field {name!r} has size {size}, expected 1')
     if sizes[0] != sizes[3]:
         raise TransitionError(f'observation size {sizes[0]} != next_observation size {sizes[3]}')

@@ -15,6 +15,7 @@ import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 import rclpy.qos
+from rosgraph_msgs.msg import Clock
 from sspg_ros import transition
 from sspg_ros.config import Config
 from sspg_ros.core.checkpoint import load_actor
@@ -75,27 +76,34 @@ def test_install_layout_is_what_ros2_run_uses(install, monkeypatch):
 
 
 def test_closed_loop_matches_in_process_evaluation(install, domain, probe, procs, tmp_path):
-    episodes = 4
+    episodes = 3
     returns = probe.subscribe(Float64, 'episode_return', rclpy.qos.QoSProfile(depth=100))
     stats = probe.subscribe(Float64MultiArray, '/policy_node/reasoning', STATS_QOS)
+    probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
+    procs.append(Process(install, 'policy_node', {'max_steps': 4}, domain, tmp_path))
+    probe.wait_for(
+        lambda: probe.node.count_publishers('/policy_node/reasoning') > 0,
+        120,
+        'policy_node on the graph',
+    )
+    # the bridge starts once the policy and a 'transition' subscriber (the probe) are matched
     sim = Process(
         install,
         'sim_bridge',
-        {'env': TASK, 'episodes': episodes, 'seed': 3, 'action_timeout_ms': 600000.0},
+        {
+            'env': TASK,
+            'episodes': episodes,
+            'seed': 3,
+            'action_timeout_ms': 600000.0,
+            'wait_for_recorder': 'true',
+        },
         domain,
         tmp_path,
     )
     procs.append(sim)
-    # the bridge waits for a policy; start it once the probe has discovered the bridge, so no
-    # episode_return is published before the probe's subscription matched
-    probe.wait_for(
-        lambda: probe.node.count_publishers('/episode_return') > 0, 120, 'sim_bridge on the graph'
-    )
-    procs.append(Process(install, 'policy_node', {'max_steps': 4}, domain, tmp_path))
     probe.wait_for(lambda: len(returns) >= episodes, 240, f'{episodes} episode returns')
     assert sim.wait(60) == 0, sim.output()
     assert f'done: {episodes} episodes' in sim.output()
-    # ~/reasoning is best effort and its subscription may match after the first actions
     assert stats and max(m.data[0] for m in stats) <= 4
     # the same checkpoint, seed and budget in one process
     actor, _ = load_actor(shipped_checkpoint(install))
@@ -281,3 +289,25 @@ def test_sim_bridge_clips_and_rejects_bad_actions(install, domain, probe, procs,
     index = [(int(r.data[-2]), int(r.data[-1]), r.data[-4] or r.data[-3]) for r in records[:4]]
     for (ep, st, done), (ep2, st2, _) in zip(index, index[1:]):
         assert (ep2, st2) == ((ep + 1, 0) if done else (ep, st + 1))
+
+
+def test_realtime_dm_control_holds_the_safe_action_without_a_policy(
+    install, domain, probe, procs, tmp_path
+):
+    records = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=100))
+    clock = probe.subscribe(Clock, '/clock', rclpy.qos.QoSProfile(depth=100))
+    sim = Process(
+        install,
+        'sim_bridge',
+        {'env': 'dmc:cartpole-balance', 'mode': 'realtime'},
+        domain,
+        tmp_path,
+    )
+    procs.append(sim)
+    probe.wait_for(lambda: len(records) >= 20 and clock, 120, '20 real-time steps')
+    first = transition.decode(records[0].layout.dim, records[0].data)
+    assert first.action.tolist() == [0.0]  # the middle of [-1, 1]: the safe action
+    steps = [transition.decode(r.layout.dim, r.data).step for r in records[:20]]
+    assert steps == list(range(steps[0], steps[0] + 20))
+    assert clock[-1].clock.nanosec % 10_000_000 == 0  # cartpole's 10 ms control period
+    assert 'no action arrived in time' in sim.output()

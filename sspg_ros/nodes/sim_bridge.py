@@ -83,6 +83,15 @@ class SimBridge(Node):
                 dynamic_typing=True,
             ),
         ).value
+        self.wait_for_recorder = p(
+            'wait_for_recorder',
+            False,
+            descriptor(
+                "lockstep: also wait for a subscriber of 'transition' (a recorder) before the "
+                'first step, so no record is lost',
+                read_only=True,
+            ),
+        ).value
         if self.mode not in ('lockstep', 'realtime'):
             raise ValueError(f"parameter mode={self.mode!r}: expected 'lockstep' or 'realtime'")
         self.sim = EnvStepper(make_env(env_id, limit), seed)
@@ -153,8 +162,9 @@ class SimBridge(Node):
             if self.mode == 'lockstep':
                 self.publish_observation()
             else:
-                self.obs_pub.publish(array_msg(self.sim.obs, transition.tag(self.sim.episode,
-                                                                            self.sim.step)))
+                self.obs_pub.publish(
+                    array_msg(self.sim.obs, transition.tag(self.sim.episode, self.sim.step))
+                )
         self.publish_step(out)
         if done:
             self.returns.append(out.episode_return)
@@ -183,7 +193,12 @@ class SimBridge(Node):
     def lockstep_tick(self) -> None:
         """Start once a policy is connected; hold the safe action when one is late."""
         if not self.started:
-            if self.obs_pub.get_subscription_count() and self.count_publishers('action'):
+            recorder = self.transition_pub.get_subscription_count() or not self.wait_for_recorder
+            if (
+                self.obs_pub.get_subscription_count()
+                and self.count_publishers('action')
+                and recorder
+            ):
                 self.started, self.t0 = True, time.perf_counter()
                 self.publish_observation()
             return
@@ -193,8 +208,9 @@ class SimBridge(Node):
         if not self.connected and waited > 0.25:
             # discovery is asymmetric: the policy's reader may match after our first sample went
             # out. Until the first action arrives, resend the (same-tag) observation.
-            self.obs_pub.publish(array_msg(self.sim.obs, transition.tag(self.sim.episode,
-                                                                        self.sim.step)))
+            self.obs_pub.publish(
+                array_msg(self.sim.obs, transition.tag(self.sim.episode, self.sim.step))
+            )
             self.waiting_since = time.perf_counter()
         elif waited * 1e3 > self.timeout:
             self.step(None)
