@@ -11,6 +11,7 @@ and publisher accepts the standard QoS overrides
 
 from __future__ import annotations
 
+import time
 from typing import Any, Callable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -79,7 +80,7 @@ class Throttle:
 
     def __call__(self, kind: str, message: str, level: str = 'warn') -> None:
         """Log ``message`` unless one of the same ``kind`` was logged within the period."""
-        now = self.clock()
+        now = time.monotonic()
         if now - self.last.get(kind, -1e18) >= self.period:
             self.last[kind] = now
             getattr(self.node.get_logger(), level)(message)
