@@ -108,6 +108,7 @@ class PolicyNode(Node):
         if self.mode not in ('eval', 'explore'):
             raise ValueError(f"parameter mode={self.mode!r}: expected 'eval' or 'explore'")
         torch.set_num_threads(threads)
+        torch.set_flush_denormal(True)  # denormal floats slow CPU math severalfold (training.py)
         self.stats = DecisionStats()
         self.actor: Actor | None = None
         self.meta: dict = {}
