@@ -87,9 +87,10 @@ class Trainer:
         t = cfg.train
         if t.torch_threads > 0:
             torch.set_num_threads(t.torch_threads)
-        # Flush denormals to zero: after a few thousand updates tiny gradients and Adam moments
-        # become denormal floats, which made each update on this CPU ~2.5x slower (Inverted-
-        # Pendulum, paper settings: 34 vs < 14 updates/s, measured). GPU kernels flush them by default too.
+        # Flush denormals to zero: after a few thousand updates, tiny gradients and Adam
+        # moments become denormal floats, which made each update on this CPU ~2.5x slower
+        # (InvertedPendulum, paper settings: 34 vs < 14 updates/s, measured). GPU kernels
+        # flush them by default too.
         torch.set_flush_denormal(True)
         self.env = make_env(t.env, t.max_episode_steps)
         self.eval_env = make_env(t.env, t.max_episode_steps)
