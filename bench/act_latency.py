@@ -46,6 +46,7 @@ import platform
 import time
 from typing import Any
 
+from _common import oversubscription_note
 import numpy as np
 from sspg_ros.config import Config
 from sspg_ros.core.agent import Agent
@@ -112,16 +113,6 @@ def run_case(name: str, max_steps: int | None, obs: np.ndarray, warmup: int,
         'per_step_median_us': float(np.median(us / steps)),
         'floor_per_step_median_us': float(np.median(floor_us / steps)),
     }
-
-
-def oversubscription_note(threads: int, load: float) -> str | None:
-    """Return a warning when torch threads plus other load exceed the CPUs, else None."""
-    cpus = os.cpu_count() or 1
-    if threads > 1 and load + threads > cpus + 0.5:
-        return (f'WARNING: {threads} torch threads on {cpus} CPUs with load avg {load:.2f}: '
-                'oversubscribed OpenMP threads spin and wait for a busy core, figures can be '
-                'several times too slow; compare with --threads 1')
-    return None
 
 
 def main() -> None:

@@ -52,6 +52,7 @@ import platform
 import time
 from typing import Any
 
+from _common import oversubscription_note
 import numpy as np
 from sspg_ros.config import Config
 from sspg_ros.core.agent import Agent
@@ -142,16 +143,6 @@ def projection_cost(agent: Agent, reps: int) -> float:
         agent.critic.body.project_()
         agent.target.body.project_()
     return (time.perf_counter() - t0) / reps
-
-
-def oversubscription_note(threads: int, load: float) -> str | None:
-    """Return a warning when torch threads plus other load exceed the CPUs, else None."""
-    cpus = os.cpu_count() or 1
-    if threads > 1 and load + threads > cpus + 0.5:
-        return (f'WARNING: {threads} torch threads on {cpus} CPUs with load avg {load:.2f}: '
-                'oversubscribed OpenMP threads spin and wait for a busy core, figures can be '
-                'several times too slow; compare with --threads 1')
-    return None
 
 
 def main() -> None:
