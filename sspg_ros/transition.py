@@ -73,37 +73,51 @@ def encode(t: Transition) -> tuple[list[tuple[str, int, int]], list[float]]:
     return dims, data
 
 
+class Layout:
+    """A validated transition layout: slice bounds for the observation and action sizes."""
+
+    def __init__(self, labels: Sequence[str], sizes: Sequence[int]) -> None:
+        labels, sizes = [str(x) for x in labels], [int(x) for x in sizes]
+        if labels != list(FIELDS):
+            raise TransitionError(f'transition layout labels are {labels}, expected {list(FIELDS)}')
+        for name, size in zip(FIELDS, sizes):
+            if name not in ('observation', 'action', 'next_observation') and size != 1:
+                raise TransitionError(f'transition field {name!r} has size {size}, expected 1')
+        if sizes[0] != sizes[3]:
+            raise TransitionError(
+                f'observation size {sizes[0]} != next_observation size {sizes[3]}'
+            )
+        self.obs_dim, self.action_dim = sizes[0], sizes[1]
+        self.length = sum(sizes)
+        self.bounds = np.cumsum([0] + sizes).tolist()
+
+    def split(self, x: np.ndarray) -> Transition:
+        """Rebuild a Transition from the float64 data; refuse non-finite values by field."""
+        if len(x) != self.length:
+            raise TransitionError(
+                f'transition layout sizes sum to {self.length}, data has {len(x)} values'
+            )
+        if not np.isfinite(x).all():
+            b = self.bounds
+            bad = [n for i, n in enumerate(FIELDS) if not np.isfinite(x[b[i]:b[i + 1]]).all()]
+            raise TransitionError(f'transition field {bad[0]!r} holds non-finite values')
+        b = self.bounds
+        return Transition(
+            x[b[0]:b[1]],
+            x[b[1]:b[2]],
+            float(x[b[2]]),
+            x[b[3]:b[4]],
+            bool(x[b[4]]),
+            bool(x[b[5]]),
+            int(x[b[6]]),
+            int(x[b[7]]),
+        )
+
+
 def decode(dims: Sequence[Any], data: Sequence[float]) -> Transition:
     """Rebuild a Transition from layout dims (objects with .label and .size) and data."""
-    labels = [str(d.label) for d in dims]
-    if labels != list(FIELDS):
-        raise TransitionError(f'transition layout labels are {labels}, expected {list(FIELDS)}')
-    x = np.asarray(data, dtype=np.float64)
-    sizes = [int(d.size) for d in dims]
-    if sum(sizes) != len(x):
-        raise TransitionError(
-            f'transition layout sizes sum to {sum(sizes)}, data has {len(x)} values'
-        )
-    for name, size in zip(FIELDS, sizes):
-        if name not in ('observation', 'action', 'next_observation') and size != 1:
-            raise TransitionError(f'transition field {name!r} has size {size}, expected 1')
-    if sizes[0] != sizes[3]:
-        raise TransitionError(f'observation size {sizes[0]} != next_observation size {sizes[3]}')
-    bounds = np.cumsum([0] + sizes)
-    part = [x[bounds[i]:bounds[i + 1]] for i in range(len(FIELDS))]
-    for name, values in zip(FIELDS, part):
-        if not np.isfinite(values).all():
-            raise TransitionError(f'transition field {name!r} holds non-finite values')
-    return Transition(
-        part[0],
-        part[1],
-        float(part[2][0]),
-        part[3],
-        bool(part[4][0]),
-        bool(part[5][0]),
-        int(part[6][0]),
-        int(part[7][0]),
-    )
+    layout = Layout([d.label for d in dims], [d.size for d in dims])
+    return layout.split(np.asarray(data, dtype=np.float64))
 
 
 def tag(episode: int, step: int) -> str:

@@ -1,0 +1,255 @@
+"""
+Read transitions back from MCAP bags (ours, or what ``ros2 bag record -s mcap`` writes).
+
+The transition topic is the one whose last name segment is ``transition`` (type
+``std_msgs/msg/Float64MultiArray``, layout in ``sspg_ros.transition``); the optional ``environment``
+topic (``std_msgs/msg/String``, JSON) names the task. CDR is parsed directly: the layout prefix of
+a stream rarely changes, so after the first message a record costs one ``np.frombuffer``.
+
+Nothing is mis-paired: every record is self-contained, and its (episode, step) indices reveal
+lost records (counted as ``missing``) and repeats (skipped). Records that cannot be decoded or hold
+non-finite values are skipped and counted; a file that cannot be read at all raises ``BagError``
+naming the file and the reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import json
+from pathlib import Path
+import struct
+from typing import Any, Iterator
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+import numpy as np
+from sspg_ros import transition
+from sspg_ros.bag import rosbag2
+from sspg_ros.transition import Transition, TransitionError
+
+ARRAY_TYPE = 'std_msgs/msg/Float64MultiArray'
+STRING_TYPE = 'std_msgs/msg/String'
+
+
+class BagError(ValueError):
+    """A bag file that cannot be used; the message names the file and the reason."""
+
+
+def _align(pos: int, n: int) -> int:
+    """Align a CDR position (offsets count from after the 4-byte encapsulation header)."""
+    return 4 + (pos - 4 + n - 1) // n * n
+
+
+def _endian(buf: bytes) -> str:
+    if len(buf) < 8 or buf[0] != 0 or buf[1] not in (0, 1):
+        raise TransitionError(f'not a CDR message (header {bytes(buf[:4]).hex()})')
+    return '<' if buf[1] == 1 else '>'
+
+
+def parse_multiarray_layout(buf: bytes) -> tuple[list[tuple[str, int, int]], int, int, str]:
+    """Parse a Float64MultiArray's layout: (dims, data count, data byte offset, endianness)."""
+    e = _endian(buf)
+    try:
+        (ndim,) = struct.unpack_from(e + 'I', buf, 4)
+        pos, dims = 8, []
+        for _ in range(ndim):
+            (n,) = struct.unpack_from(e + 'I', buf, pos)
+            label = bytes(buf[pos + 4:pos + 3 + n]).decode()
+            pos = _align(pos + 4 + n, 4)
+            size, stride = struct.unpack_from(e + 'II', buf, pos)
+            dims.append((label, size, stride))
+            pos += 8
+        pos += 4  # data_offset
+        (count,) = struct.unpack_from(e + 'I', buf, pos)
+    except (struct.error, UnicodeDecodeError) as err:
+        raise TransitionError(f'truncated or malformed Float64MultiArray ({err})') from None
+    start = _align(pos + 4, 8)
+    if start + 8 * count > len(buf):
+        raise TransitionError(
+            f'Float64MultiArray claims {count} values but holds {max(0, len(buf) - start) // 8}'
+        )
+    return dims, count, start, e
+
+
+def parse_string(buf: bytes) -> str:
+    """Parse a std_msgs/String."""
+    e = _endian(buf)
+    try:
+        (n,) = struct.unpack_from(e + 'I', buf, 4)
+    except struct.error as err:
+        raise TransitionError(f'truncated std_msgs/String ({err})') from None
+    if 8 + n > len(buf) or n == 0:
+        raise TransitionError('truncated std_msgs/String')
+    return bytes(buf[8:8 + n - 1]).decode()
+
+
+class TransitionDecoder:
+    """Decode transition records, reusing the parsed layout while it does not change."""
+
+    def __init__(self) -> None:
+        self._key: bytes | None = None
+        self._layout: transition.Layout | None = None
+        self._start, self._count, self._dtype = 0, 0, '<f8'
+
+    def decode(self, buf: bytes) -> Transition:
+        """Return the Transition in one serialized Float64MultiArray."""
+        if self._key is None or buf[:self._start] != self._key:
+            dims, count, start, e = parse_multiarray_layout(buf)
+            self._layout = transition.Layout([d[0] for d in dims], [d[1] for d in dims])
+            self._key, self._start, self._count = bytes(buf[:start]), start, count
+            self._dtype = e + 'f8'
+        assert self._layout is not None
+        if len(buf) < self._start + 8 * self._count:
+            raise TransitionError('truncated Float64MultiArray')
+        x = np.frombuffer(buf, self._dtype, self._count, self._start)
+        return self._layout.split(x)
+
+
+@dataclass
+class ReadSummary:
+    """What reading a set of bags found; the trainer and evaluate report it."""
+
+    files: int = 0
+    transitions: int = 0
+    missing: int = 0  # records absent by step index (lost in transport or cut by a reset)
+    repeated: int = 0
+    undecodable: int = 0
+    non_finite: int = 0
+    wrong_size: int = 0
+    refused: list[str] = field(default_factory=list)  # 'file: reason'
+    notes: list[str] = field(default_factory=list)
+
+    def skipped(self) -> int:
+        """Records read but not used."""
+        return self.repeated + self.undecodable + self.non_finite + self.wrong_size
+
+    def text(self) -> str:
+        """One line for logs."""
+        return (
+            f'{self.files} file(s), {self.transitions} transitions; skipped {self.skipped()} '
+            f'(repeated {self.repeated}, undecodable {self.undecodable}, non-finite '
+            f'{self.non_finite}, wrong size {self.wrong_size}); missing by step index '
+            f'{self.missing}; refused {len(self.refused)} file(s)'
+        )
+
+
+@dataclass
+class BagFile:
+    """One opened .mcap file's channels: the transition topic and the environment, if any."""
+
+    path: Path
+    transition_topic: str
+    environment: dict[str, Any] | None
+
+
+def _last_segment(topic: str) -> str:
+    return topic.rstrip('/').rsplit('/', 1)[-1]
+
+
+def _pick(channels: dict[str, str], name: str, want: str | None, path: Path) -> str | None:
+    if want:
+        return want if want in channels else None
+    found = [t for t in channels if _last_segment(t) == name]
+    if len(found) > 1:
+        raise BagError(f'{path}: several {name!r} topics {found}; name the one to read')
+    return found[0] if found else None
+
+
+def open_file(path: Path, topic: str | None = None) -> BagFile:
+    """Check an .mcap file is finished and has a usable transition topic; read its environment."""
+    if not rosbag2.is_closed(path):
+        raise BagError(
+            f'{path}: no MCAP footer: still being written, or cut short (after a crash run '
+            f'sspg_bag_recover on it)'
+        )
+    try:
+        with open(path, 'rb') as fh:
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+            if summary is None:
+                raise BagError(f'{path}: MCAP file has no summary section')
+            channels = {c.topic: c for c in summary.channels.values()}
+            types = {
+                c.topic: (summary.schemas[c.schema_id].name if c.schema_id else '')
+                for c in summary.channels.values()
+            }
+            name = _pick(types, 'transition', topic, path)
+            if name is None:
+                raise BagError(
+                    f'{path}: no transition topic{f" {topic!r}" if topic else ""} '
+                    f'(topics: {sorted(types)})'
+                )
+            if types[name] != ARRAY_TYPE or channels[name].message_encoding != 'cdr':
+                raise BagError(
+                    f'{path}: topic {name!r} has type {types[name]!r} '
+                    f'({channels[name].message_encoding}); expected {ARRAY_TYPE} (cdr)'
+                )
+            env_topic = _pick(types, 'environment', None, path)
+            environment = None
+            if env_topic is not None and types[env_topic] == STRING_TYPE:
+                for _, _, msg in reader.iter_messages(topics=[env_topic], log_time_order=False):
+                    environment = json.loads(parse_string(msg.data))
+    except (McapError, OSError, struct.error, EOFError, ValueError) as e:
+        if isinstance(e, BagError):
+            raise
+        raise BagError(f'{path}: not a readable MCAP file ({type(e).__name__}: {e})') from None
+    return BagFile(path, name, environment)
+
+
+def iter_file(
+    bag: BagFile, summary: ReadSummary, last: list[tuple[int, int, bool]] | None = None
+) -> Iterator[Transition]:
+    """Yield a file's valid transitions in recorded order, counting what is skipped."""
+    decoder = TransitionDecoder()
+    prev = last if last is not None else []
+    try:
+        with open(bag.path, 'rb') as fh:
+            reader = make_reader(fh)
+            for _, _, msg in reader.iter_messages(
+                topics=[bag.transition_topic], log_time_order=False
+            ):
+                try:
+                    t = decoder.decode(msg.data)
+                except TransitionError as e:
+                    if 'non-finite' in str(e):
+                        summary.non_finite += 1
+                    else:
+                        summary.undecodable += 1
+                        if summary.undecodable <= 3:
+                            summary.notes.append(f'{bag.path}: record at {msg.log_time}: {e}')
+                    continue
+                if prev:
+                    ep, st, _ = prev[0]
+                    if (t.episode, t.step) <= (ep, st):
+                        summary.repeated += 1
+                        continue
+                    # a new episode starts at step 0; records before it were lost
+                    summary.missing += t.step - st - 1 if t.episode == ep else t.step
+                else:
+                    summary.missing += t.step
+                prev[:] = [(t.episode, t.step, t.terminated or t.truncated)]
+                summary.transitions += 1
+                yield t
+    except (McapError, OSError, struct.error, EOFError) as e:
+        raise BagError(f'{bag.path}: read failed ({type(e).__name__}: {e})') from None
+
+
+def read_transitions(
+    paths: list[str | Path], topic: str | None = None
+) -> tuple[list[Transition], ReadSummary, dict[str, Any] | None]:
+    """Read every transition of the given bags or files; refuse mixed environments."""
+    summary, env, out = ReadSummary(), None, []
+    for p in paths:
+        last: list[tuple[int, int, bool]] = []
+        for f in rosbag2.bag_files(p):
+            bag = open_file(f, topic)
+            if bag.environment is not None:
+                if env is not None and env.get('task') != bag.environment.get('task'):
+                    raise BagError(
+                        f'{f}: recorded on task {bag.environment.get("task")!r}, other bags on '
+                        f'{env.get("task")!r}; bags from different tasks cannot be mixed'
+                    )
+                env = env or bag.environment
+            summary.files += 1
+            out.extend(iter_file(bag, summary, last))
+    return out, summary, env
