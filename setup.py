@@ -28,6 +28,12 @@ setup(
             'sspg_train = sspg_ros.train:main',
             'policy_node = sspg_ros.nodes.policy_node:main',
             'sim_bridge = sspg_ros.nodes.sim_bridge:main',
+            'recorder = sspg_ros.nodes.recorder:main',
+            'trainer_node = sspg_ros.nodes.trainer_node:main',
+            'player = sspg_ros.nodes.player:main',
+            'evaluate = sspg_ros.evaluate:main',
+            'sspg_evaluate = sspg_ros.evaluate:main',
+            'sspg_bag_recover = sspg_ros.bag.recover:main',
         ],
     },
 )

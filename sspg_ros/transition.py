@@ -79,7 +79,9 @@ class Layout:
     def __init__(self, labels: Sequence[str], sizes: Sequence[int]) -> None:
         labels, sizes = [str(x) for x in labels], [int(x) for x in sizes]
         if labels != list(FIELDS):
-            raise TransitionError(f'transition layout labels are {labels}, expected {list(FIELDS)}')
+            raise TransitionError(
+                f'transition layout labels are {labels}, expected {list(FIELDS)}'
+            )
         for name, size in zip(FIELDS, sizes):
             if name not in ('observation', 'action', 'next_observation') and size != 1:
                 raise TransitionError(f'transition field {name!r} has size {size}, expected 1')

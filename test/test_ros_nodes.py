@@ -11,7 +11,6 @@ from pathlib import Path
 from ament_index_python.packages import get_package_prefix
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
-import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 import rclpy.qos
@@ -22,38 +21,12 @@ from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.envs import make_env
 from sspg_ros.envs.stepper import EnvStepper, run_episodes
 from sspg_ros.ros.common import array_msg, CONTROL_QOS, LATCHED_QOS, STATS_QOS
-from sspg_ros.ros.harness import colcon_install, next_domain, Probe, Process
+from sspg_ros.ros.harness import Probe, Process
 from sspg_ros.training import Trainer
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 TASK = 'InvertedPendulum-v5'
-
-
-@pytest.fixture(scope='module')
-def install(tmp_path_factory):
-    """Build a colcon install tree of this package."""
-    return colcon_install(tmp_path_factory.mktemp('colcon'))
-
-
-@pytest.fixture()
-def domain():
-    return next_domain()
-
-
-@pytest.fixture()
-def probe(domain):
-    p = Probe(domain)
-    yield p
-    p.close()
-
-
-@pytest.fixture()
-def procs():
-    started = []
-    yield started
-    for p in started:
-        p.stop()
 
 
 def shipped_checkpoint(install: Path) -> Path:
@@ -95,7 +68,7 @@ def test_closed_loop_matches_in_process_evaluation(install, domain, probe, procs
             'episodes': episodes,
             'seed': 3,
             'action_timeout_ms': 600000.0,
-            'wait_for_recorder': 'true',
+            'wait_for_subscribers': 1,
         },
         domain,
         tmp_path,

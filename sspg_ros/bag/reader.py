@@ -2,9 +2,10 @@
 Read transitions back from MCAP bags (ours, or what ``ros2 bag record -s mcap`` writes).
 
 The transition topic is the one whose last name segment is ``transition`` (type
-``std_msgs/msg/Float64MultiArray``, layout in ``sspg_ros.transition``); the optional ``environment``
-topic (``std_msgs/msg/String``, JSON) names the task. CDR is parsed directly: the layout prefix of
-a stream rarely changes, so after the first message a record costs one ``np.frombuffer``.
+``std_msgs/msg/Float64MultiArray``, layout in ``sspg_ros.transition``); the optional
+``environment`` topic (``std_msgs/msg/String``, JSON) names the task. CDR is parsed directly:
+the layout prefix of a stream rarely changes, so after the first message a record costs one
+``np.frombuffer``.
 
 Nothing is mis-paired: every record is self-contained, and its (episode, step) indices reveal
 lost records (counted as ``missing``) and repeats (skipped). Records that cannot be decoded or hold
@@ -120,7 +121,7 @@ class ReadSummary:
     notes: list[str] = field(default_factory=list)
 
     def skipped(self) -> int:
-        """Records read but not used."""
+        """Return the number of records read but not used."""
         return self.repeated + self.undecodable + self.non_finite + self.wrong_size
 
     def text(self) -> str:

@@ -88,7 +88,7 @@ def _dependencies(pkg: str, text: str) -> set[str]:
 
 
 def message_definition(type_name: str) -> str:
-    """The ros2msg schema text rosbag2 writes: the root .msg, then each dependency once."""
+    """Return the ros2msg schema text rosbag2 writes: the root .msg, then each dependency once."""
     pkg, _, _ = split_type(type_name)
     root = _interface_file(type_name, 'msg').read_text()
     out, seen = [root], set()
@@ -135,13 +135,13 @@ class TopicInfo:
     """A recorded topic: name, type, offered QoS, type hash, and its message count."""
 
     name: str
-    type: str
+    type: str  # noqa: A003 - the rosbag2 field name
     offered_qos_profiles: list[dict[str, Any]] = field(default_factory=list)
     type_description_hash: str = ''
     message_count: int = 0
 
     def metadata_entry(self) -> dict[str, Any]:
-        """The ``topics_with_message_count`` entry of metadata.yaml."""
+        """Return the ``topics_with_message_count`` entry of metadata.yaml."""
         return {
             'topic_metadata': {
                 'name': self.name,
@@ -177,7 +177,7 @@ def bag_metadata(
     compression: str = '',
     custom_data: dict[str, str] | None = None,
 ) -> dict[str, Any]:
-    """The ``rosbag2_bagfile_information`` mapping (without the top key)."""
+    """Return the ``rosbag2_bagfile_information`` mapping (without the top key)."""
     start = min((f.starting_time_ns for f in files if f.message_count), default=0)
     end = max((f.starting_time_ns + f.duration_ns for f in files if f.message_count), default=0)
     return {
@@ -214,7 +214,7 @@ def write_metadata_yaml(directory: Path, info: dict[str, Any]) -> Path:
 
 
 def is_closed(path: Path) -> bool:
-    """Whether an .mcap file ends with the closing magic (a writer finished it)."""
+    """Tell whether an .mcap file ends with the closing magic (a writer finished it)."""
     try:
         size = path.stat().st_size
         if size < 2 * len(MAGIC):
@@ -227,13 +227,13 @@ def is_closed(path: Path) -> bool:
 
 
 def split_index(path: Path) -> int:
-    """The split index of '<name>_<i>.mcap' (files without one sort first)."""
+    """Return the split index of '<name>_<i>.mcap' (files without one sort first)."""
     m = re.search(r'_(\d+)\.mcap$', path.name)
     return int(m.group(1)) if m else -1
 
 
 def bag_files(path: str | Path) -> list[Path]:
-    """The .mcap files of a bag directory (metadata order when present) or a single file."""
+    """Return the .mcap files of a bag directory (metadata order first) or a single file."""
     path = Path(path)
     if path.is_file():
         return [path]

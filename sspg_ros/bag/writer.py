@@ -1,9 +1,9 @@
 """
 A rosbag2-compatible MCAP bag writer (what ``ros2 bag record -s mcap`` produces).
 
-A bag is a directory ``<name>/`` with ``metadata.yaml`` (version 9) and ``<name>_<i>.mcap``: profile
-``ros2``, ``ros2msg`` schemas, ``cdr`` messages, channel metadata ``offered_qos_profiles`` and
-``topic_type_hash``, and the ``rosbag2`` metadata record at the start and the end of every file.
+A bag is a directory ``<name>/`` with ``metadata.yaml`` (version 9) and ``<name>_<i>.mcap``:
+profile ``ros2``, ``ros2msg`` schemas, ``cdr`` messages, channel metadata
+``offered_qos_profiles`` and ``topic_type_hash``, and the ``rosbag2`` metadata record at the start and the end of every file.
 Messages are the serialized CDR bytes as received, so nothing is re-encoded on the control path.
 
 Every write is flushed: each finished chunk reaches the OS when it is written, so after a
@@ -15,6 +15,7 @@ end. Splits happen at the first chunk boundary past ``max_bytes`` or ``max_durat
 from __future__ import annotations
 
 from pathlib import Path
+
 import mcap
 from mcap.writer import CompressionType, Writer
 from sspg_ros.bag import rosbag2
@@ -25,7 +26,7 @@ COMPRESSION = {'none': CompressionType.NONE, 'zstd': CompressionType.ZSTD}
 
 
 def library_string() -> str:
-    """The MCAP header's library field."""
+    """Return the MCAP header's library field."""
     from sspg_ros import __version__
 
     return f'sspg_ros {__version__}; mcap-python/{mcap.__version__}'
@@ -150,7 +151,7 @@ class BagWriter:
         return yaml.safe_dump(self.metadata(), sort_keys=False)
 
     def metadata(self) -> dict:
-        """The bag's metadata mapping as of now."""
+        """Return the bag's metadata mapping as of now."""
         return rosbag2.bag_metadata(
             list(self.topics.values()),
             self.files,

@@ -9,11 +9,13 @@ latest action, as hardware would. Topics, parameters and QoS are listed in the R
 
 from __future__ import annotations
 
+import json
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.qos_overriding_options import QoSOverridingOptions
@@ -30,12 +32,13 @@ from sspg_ros.ros.common import (
     EVENT_QOS,
     first_label,
     labelled_msg,
+    LATCHED_QOS,
     RECORD_QOS,
     run_node,
     status,
     Throttle,
 )
-from std_msgs.msg import Bool, Float64, Float64MultiArray, Int32
+from std_msgs.msg import Bool, Float64, Float64MultiArray, Int32, String
 from std_srvs.srv import Trigger
 
 
@@ -83,13 +86,14 @@ class SimBridge(Node):
                 dynamic_typing=True,
             ),
         ).value
-        self.wait_for_recorder = p(
-            'wait_for_recorder',
-            False,
+        self.wait_for_subscribers = p(
+            'wait_for_subscribers',
+            0,
             descriptor(
-                "lockstep: also wait for a subscriber of 'transition' (a recorder) before the "
-                'first step, so no record is lost',
+                "lockstep: before the first step, also wait until 'transition' has this many "
+                'matched subscribers (a recorder: 1), so no record is lost',
                 read_only=True,
+                int_range=(0, 1000),
             ),
         ).value
         if self.mode not in ('lockstep', 'realtime'):
@@ -112,6 +116,11 @@ class SimBridge(Node):
         self.length_pub = pub(Int32, 'episode_length', EVENT_QOS)
         self.clock_pub = pub(Clock, '/clock', QoSProfile(depth=10))
         self.diag_pub = pub(DiagnosticArray, '/diagnostics', 10)
+        # the task's identity for recorders and trainers (bags from different tasks never mix)
+        self.env_pub = pub(String, 'environment', LATCHED_QOS)
+        info = dict(spec.to_dict(), control_period_s=self.period, max_episode_steps=limit,
+                    seed=seed, mode=self.mode)
+        self.env_pub.publish(String(data=json.dumps(info)))
         group = MutuallyExclusiveCallbackGroup()
         self.create_subscription(
             Float64MultiArray,
@@ -193,7 +202,7 @@ class SimBridge(Node):
     def lockstep_tick(self) -> None:
         """Start once a policy is connected; hold the safe action when one is late."""
         if not self.started:
-            recorder = self.transition_pub.get_subscription_count() or not self.wait_for_recorder
+            recorder = self.transition_pub.get_subscription_count() >= self.wait_for_subscribers
             if (
                 self.obs_pub.get_subscription_count()
                 and self.count_publishers('action')
@@ -258,6 +267,9 @@ class SimBridge(Node):
             f'done: {len(self.returns)} episodes, returns {[round(r, 3) for r in self.returns]}, '
             f'mean {mean:.3f}, {self.steps} steps at {rate:.1f} steps/s'
         )
+        # a reliable record not yet acknowledged would be lost with the publisher
+        if not self.transition_pub.wait_for_all_acked(Duration(seconds=10)):
+            self.get_logger().warn("some 'transition' records were not acknowledged in 10 s")
         rclpy.try_shutdown()
 
     def publish_diagnostics(self) -> None:

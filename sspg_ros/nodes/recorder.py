@@ -1,0 +1,179 @@
+"""
+recorder: write topics into a rosbag2-style MCAP bag (``ros2 bag record -s mcap`` where installed).
+
+``ros2 run sspg_ros recorder --ros-args -p output:=bags/run1 -p max_bag_duration_s:=30.0``. A
+separate process, so recording costs the control loop nothing but the DDS send; messages are
+stored as the serialized bytes received (no decode, no re-encode). Each topic is subscribed once a
+publisher appears, with reliability and durability matched to what the publishers offer (as
+rosbag2 does). SIGINT or SIGTERM finalises the bag; after a SIGKILL, ``sspg_bag_recover`` restores
+everything up to the last complete chunk. Format: ``sspg_ros.bag.writer``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sspg_ros.bag.rosbag2 import BagFormatError, qos_dict, TopicInfo
+from sspg_ros.bag.writer import BagWriter
+from sspg_ros.ros.common import descriptor, diagnostics, run_node, status
+
+DEFAULT_TOPICS = [
+    'transition',
+    'environment',
+    'observation',
+    'action',
+    'episode_return',
+    'episode_length',
+]
+
+# sspg_ros's own topic contract (README, "Topics"): these are subscribed at once, before their
+# publishers appear, so a recorder started first misses nothing. Others are discovered.
+KNOWN = {
+    'transition': ('std_msgs/msg/Float64MultiArray', False),
+    'environment': ('std_msgs/msg/String', True),
+    'observation': ('std_msgs/msg/Float64MultiArray', False),
+    'action': ('std_msgs/msg/Float64MultiArray', False),
+    'reward': ('std_msgs/msg/Float64', False),
+    'terminated': ('std_msgs/msg/Bool', False),
+    'truncated': ('std_msgs/msg/Bool', False),
+    'episode_return': ('std_msgs/msg/Float64', False),
+    'episode_length': ('std_msgs/msg/Int32', False),
+}
+
+
+def message_class(type_name: str) -> type:
+    """Import the Python class of 'pkg/msg/Type'."""
+    pkg, kind, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
+
+
+class Recorder(Node):
+    """Subscribe raw to the configured topics and append every message to a BagWriter."""
+
+    def __init__(self) -> None:
+        super().__init__('recorder')
+        p = self.declare_parameter
+        out = p('output', '', descriptor(
+            "bag directory; '' = rosbag2_<date-time> in the working directory",
+            read_only=True)).value
+        self.wanted = list(p('topics', DEFAULT_TOPICS, descriptor(
+            'topics to record (relative names resolve in the node namespace)',
+            read_only=True)).value)
+        compression = p('compression', 'none', descriptor(
+            "MCAP chunk compression: 'none' or 'zstd'", read_only=True)).value
+        chunk_kb = p('chunk_size_kb', 256, descriptor(
+            'MCAP chunk size; a SIGKILL loses at most the chunk being filled',
+            read_only=True, int_range=(1, 1 << 20))).value
+        size_mb = p('max_bag_size_mb', 0, descriptor(
+            'split to a new file past this size (0: never)',
+            read_only=True, int_range=(0, 1 << 30))).value
+        duration = p('max_bag_duration_s', 0.0, descriptor(
+            'split to a new file past this duration (0: never)',
+            read_only=True, float_range=(0.0, 1e9))).value
+        if not out:
+            out = time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
+        self.writer = BagWriter(
+            out,
+            compression=compression,
+            chunk_size=chunk_kb * 1024,
+            max_bytes=size_mb * 1024 * 1024,
+            max_duration_ns=int(duration * 1e9),
+            custom_data={'recorder': 'sspg_ros'},
+        )
+        self.topics = {self.resolve_topic_name(t): t for t in self.wanted}
+        self.subscribed: dict[str, object] = {}
+        self.count = 0
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_timer(0.1, self.discover)
+        self.create_timer(1.0, self.publish_diagnostics)
+        self.discover()
+        self.get_logger().info(f'recording {sorted(self.topics)} into {self.writer.dir}')
+
+    def discover(self) -> None:
+        """Subscribe to each wanted topic once it has a publisher."""
+        missing = [t for t in self.topics if t not in self.subscribed]
+        if not missing:
+            return
+        types = dict(self.get_topic_names_and_types())
+        for name in missing:
+            known = KNOWN.get(name.rsplit('/', 1)[-1])
+            if name in types:
+                type_name = types[name][0]
+                if len(types[name]) > 1:
+                    self.get_logger().warn(
+                        f'topic {name} has several types {types[name]}; recording {type_name}'
+                    )
+                pubs = self.get_publishers_info_by_topic(name)
+                reliable = all(
+                    i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in pubs
+                )
+                latched = bool(pubs) and all(
+                    i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in pubs
+                )
+            elif known is not None:
+                (type_name, latched), reliable = known, True
+            else:
+                continue
+            try:
+                cls = message_class(type_name)
+                self.writer.add_topic(
+                    TopicInfo(name, type_name, [qos_dict(reliable, latched)]), latched=latched
+                )
+            except (ImportError, AttributeError, ValueError, BagFormatError) as e:
+                self.get_logger().error(f'cannot record {name} ({type_name}): {e}')
+                self.subscribed[name] = None
+                continue
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST,
+                depth=1000,
+                reliability=(
+                    ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT
+                ),
+                durability=(
+                    DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE
+                ),
+            )
+            self.subscribed[name] = self.create_subscription(
+                cls, name, self._callback(name), qos, raw=True
+            )
+            self.get_logger().info(f'recording {name} ({type_name})')
+
+    def _callback(self, name: str):
+        write = self.writer.write
+
+        def on_message(data: bytes, info: dict) -> None:
+            write(name, data, time.time_ns(), int(info.get('source_timestamp', 0)))
+            self.count += 1
+
+        return on_message
+
+    def publish_diagnostics(self) -> None:
+        """1 Hz: messages per topic, files, topics still waiting for a publisher."""
+        waiting = sorted(t for t in self.topics if t not in self.subscribed)
+        level = DiagnosticStatus.WARN if waiting else DiagnosticStatus.OK
+        values = {t: info.message_count for t, info in self.writer.topics.items()}
+        values.update({'messages': self.count, 'files': len(self.writer.files),
+                       'waiting_for': waiting, 'bag': str(self.writer.dir)})
+        self.diag_pub.publish(diagnostics(self, [status(
+            self, 'recorder', level, 'recording', values)]))
+
+    def close(self) -> None:
+        """Finalise the bag (SIGINT, SIGTERM, or the end of the run)."""
+        self.writer.close()
+        self.get_logger().info(
+            f'bag {self.writer.dir} closed: {self.count} messages in '
+            f'{len(self.writer.files)} file(s)'
+        )
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run sspg_ros recorder``."""
+    return run_node(Recorder, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
