@@ -3,7 +3,8 @@ A rosbag2-compatible MCAP bag writer (what ``ros2 bag record -s mcap`` produces)
 
 A bag is a directory ``<name>/`` with ``metadata.yaml`` (version 9) and ``<name>_<i>.mcap``:
 profile ``ros2``, ``ros2msg`` schemas, ``cdr`` messages, channel metadata
-``offered_qos_profiles`` and ``topic_type_hash``, and the ``rosbag2`` metadata record at the start and the end of every file.
+``offered_qos_profiles`` and ``topic_type_hash``, and the ``rosbag2`` metadata record at the start
+and the end of every file.
 Messages are the serialized CDR bytes as received, so nothing is re-encoded on the control path.
 
 Every write is flushed: each finished chunk reaches the OS when it is written, so after a
