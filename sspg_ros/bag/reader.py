@@ -23,6 +23,8 @@ from typing import Any, Iterator
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Chunk, Message
+from mcap.stream_reader import breakup_chunk, StreamReader
 import numpy as np
 from sspg_ros import transition
 from sspg_ros.bag import rosbag2
@@ -117,6 +119,7 @@ class ReadSummary:
     undecodable: int = 0
     non_finite: int = 0
     wrong_size: int = 0
+    corrupt_chunks: int = 0
     refused: list[str] = field(default_factory=list)  # 'file: reason'
     notes: list[str] = field(default_factory=list)
 
@@ -130,7 +133,8 @@ class ReadSummary:
             f'{self.files} file(s), {self.transitions} transitions; skipped {self.skipped()} '
             f'(repeated {self.repeated}, undecodable {self.undecodable}, non-finite '
             f'{self.non_finite}, wrong size {self.wrong_size}); missing by step index '
-            f'{self.missing}; refused {len(self.refused)} file(s)'
+            f'{self.missing}; {self.corrupt_chunks} corrupt chunk(s) skipped; refused '
+            f'{len(self.refused)} file(s)'
         )
 
 
@@ -141,6 +145,7 @@ class BagFile:
     path: Path
     transition_topic: str
     environment: dict[str, Any] | None
+    channel_ids: set[int] = field(default_factory=set)
 
 
 def _last_segment(topic: str) -> str:
@@ -194,7 +199,28 @@ def open_file(path: Path, topic: str | None = None) -> BagFile:
         if isinstance(e, BagError):
             raise
         raise BagError(f'{path}: not a readable MCAP file ({type(e).__name__}: {e})') from None
-    return BagFile(path, name, environment)
+    ids = {c.id for c in summary.channels.values() if c.topic == name}
+    return BagFile(path, name, environment, ids)
+
+
+def _chunks(fh: Any, path: Path, summary: ReadSummary) -> Iterator[list]:
+    """Yield each chunk's records in file order; a chunk failing its CRC is skipped, counted."""
+    fh.seek(0)
+    index = make_reader(fh).get_summary()
+    if index is None or not index.chunk_indexes:
+        fh.seek(0)  # an unchunked file: every record in one pass
+        yield list(StreamReader(fh, validate_crcs=True).records)
+        return
+    for ci in sorted(index.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        fh.seek(ci.chunk_start_offset)
+        try:
+            rec = next(iter(StreamReader(fh, skip_magic=True, emit_chunks=True).records))
+            if not isinstance(rec, Chunk):
+                raise McapError(f'no chunk at offset {ci.chunk_start_offset}')
+            yield breakup_chunk(rec, validate_crc=True)
+        except Exception as e:  # noqa: B902 - decompressors raise their own error types
+            summary.corrupt_chunks += 1
+            summary.notes.append(f'{path}: chunk at byte {ci.chunk_start_offset} skipped ({e})')
 
 
 def iter_file(
@@ -205,32 +231,35 @@ def iter_file(
     prev = last if last is not None else []
     try:
         with open(bag.path, 'rb') as fh:
-            reader = make_reader(fh)
-            for _, _, msg in reader.iter_messages(
-                topics=[bag.transition_topic], log_time_order=False
-            ):
-                try:
-                    t = decoder.decode(msg.data)
-                except TransitionError as e:
-                    if 'non-finite' in str(e):
-                        summary.non_finite += 1
-                    else:
-                        summary.undecodable += 1
-                        if summary.undecodable <= 3:
-                            summary.notes.append(f'{bag.path}: record at {msg.log_time}: {e}')
-                    continue
-                if prev:
-                    ep, st, _ = prev[0]
-                    if (t.episode, t.step) <= (ep, st):
-                        summary.repeated += 1
+            for records in _chunks(fh, bag.path, summary):
+                channel = bag.channel_ids
+                for msg in records:
+                    if not isinstance(msg, Message) or msg.channel_id not in channel:
                         continue
-                    # a new episode starts at step 0; records before it were lost
-                    summary.missing += t.step - st - 1 if t.episode == ep else t.step
-                else:
-                    summary.missing += t.step
-                prev[:] = [(t.episode, t.step, t.terminated or t.truncated)]
-                summary.transitions += 1
-                yield t
+                    try:
+                        t = decoder.decode(msg.data)
+                    except TransitionError as e:
+                        if 'non-finite' in str(e):
+                            summary.non_finite += 1
+                        else:
+                            summary.undecodable += 1
+                            if summary.undecodable <= 3:
+                                summary.notes.append(
+                                    f'{bag.path}: record at {msg.log_time}: {e}'
+                                )
+                        continue
+                    if prev:
+                        ep, st, _ = prev[0]
+                        if (t.episode, t.step) <= (ep, st):
+                            summary.repeated += 1
+                            continue
+                        # a new episode starts at step 0; records before it were lost
+                        summary.missing += t.step - st - 1 if t.episode == ep else t.step
+                    else:
+                        summary.missing += t.step
+                    prev[:] = [(t.episode, t.step, t.terminated or t.truncated)]
+                    summary.transitions += 1
+                    yield t
     except (McapError, OSError, struct.error, EOFError) as e:
         raise BagError(f'{bag.path}: read failed ({type(e).__name__}: {e})') from None
 

@@ -56,7 +56,7 @@ def recover_file(path: Path) -> Recovered:
             if isinstance(rec, Chunk):
                 try:
                     inner = breakup_chunk(rec, validate_crc=True)
-                except (McapError, ValueError) as e:
+                except Exception as e:  # noqa: B902 - decompressors raise their own types
                     reason = f'corrupt chunk ({type(e).__name__}: {e})'
                     break
                 if rec.compression == 'zstd':

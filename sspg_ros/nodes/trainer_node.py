@@ -1,0 +1,215 @@
+"""
+trainer_node: learn SSPG from MCAP bags and announce each checkpoint to running policy nodes.
+
+``ros2 run sspg_ros trainer_node --ros-args -p bags:="['bags/run1']" -p out:=runs/from_bags``.
+One-shot mode trains on the listed bags (directories or .mcap files) and exits; continuous mode
+(``watch_dir``) ingests every .mcap file below it once its writer has closed it, which closes the
+online loop through ROS alone: sim_bridge + policy_node + recorder + trainer_node. Each
+checkpoint's path goes out on the latched ``checkpoint`` topic. A file that cannot be used is
+logged with the reason, counted, and skipped; the node stays up. Learner: ``sspg_ros.bag_learning``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import rclpy
+from rclpy.duration import Duration
+from rclpy.node import Node
+from sspg_ros.bag.reader import BagError
+from sspg_ros.bag_learning import BagLearner, closed_files
+from sspg_ros.config import Config, ConfigError, load_config, sac_config
+from sspg_ros.core.checkpoint import CheckpointError
+from sspg_ros.envs import EnvError, make_env, UnknownTaskError
+from sspg_ros.ros.common import descriptor, diagnostics, LATCHED_QOS, run_node, status
+from std_msgs.msg import String
+import torch
+
+
+class TrainerNode(Node):
+    """Timers ingest bags and run updates in small slices, so the node stays responsive."""
+
+    def __init__(self) -> None:
+        super().__init__('trainer_node')
+        p = self.declare_parameter
+        self.bags = list(p('bags', [''], descriptor(
+            'bag directories or .mcap files to train on', read_only=True)).value)
+        self.bags = [b for b in self.bags if b]
+        self.watch = p('watch_dir', '', descriptor(
+            "continuous mode: ingest each .mcap file below this directory once it is closed",
+            read_only=True)).value
+        out = p('out', 'runs/trainer', descriptor(
+            'run directory: resumable checkpoint/ and announced policies/', read_only=True)).value
+        config = p('config', '', descriptor(
+            "YAML preset (e.g. the package's config/cpu.yaml); '' = defaults", read_only=True)).value
+        agent = p('agent', 'sspg', descriptor("'sspg' or 'sac'", read_only=True)).value
+        env = p('env', '', descriptor(
+            'task id, used only for bags without an environment record', read_only=True)).value
+        seed = p('seed', 0, descriptor('seed of every generator', read_only=True)).value
+        self.updates = p('updates', 0, descriptor(
+            'one-shot mode: total updates (0: the config UTD x transitions)', read_only=True,
+            int_range=(0, 1 << 40))).value
+        self.learning_starts = p('learning_starts', -1, descriptor(
+            'continuous mode: transitions before the first update (-1: the config value)',
+            read_only=True, int_range=(-1, 1 << 40))).value
+        self.every = p('checkpoint_every', 1000, descriptor(
+            'write and announce a checkpoint every this many updates', read_only=True,
+            int_range=(1, 1 << 40))).value
+        self.slice = p('updates_per_tick', 10, descriptor(
+            'updates per timer callback (keeps services and diagnostics responsive)',
+            read_only=True, int_range=(1, 100000))).value
+        self.topic = p('transition_topic', '', descriptor(
+            "transition topic in the bags ('': the one named */transition)",
+            read_only=True)).value or None
+        threads = p('torch_threads', 1, descriptor(
+            'torch intra-op threads', read_only=True, int_range=(1, 64))).value
+        torch.set_num_threads(threads)
+        if agent not in ('sspg', 'sac'):
+            raise ConfigError(f"parameter agent={agent!r}: expected 'sspg' or 'sac'")
+        cfg = load_config(config) if config else Config()
+        cfg = sac_config(cfg) if agent == 'sac' else cfg.replace('agent', algo='sspg')
+        cfg = cfg.replace('train', seed=seed)
+        self.fallback = None
+        if env:
+            sim = make_env(env, cfg.train.max_episode_steps)
+            self.fallback = sim.spec
+            sim.close()
+        self.learner = BagLearner(cfg, out, log=self.get_logger().info)
+        self.refused: dict[str, str] = {}
+        self.waiting: set[str] = set()
+        self.since_save = 0
+        self.announced = ''
+        self.done = False
+        self.pub = self.create_publisher(String, 'checkpoint', LATCHED_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        if not self.bags and not self.watch:
+            self.get_logger().warn('neither bags nor watch_dir is set: nothing to train on')
+        self.scan()
+        if self.bags and not self.watch and self.updates:
+            self.learner.progress.budget = max(
+                0, self.updates - (self.learner.agent.num_updates if self.learner.agent else 0)
+            )
+        self.create_timer(1.0, self.scan)
+        self.create_timer(0.002, self.train)
+        self.create_timer(1.0, self.publish_diagnostics)
+
+    # ----- ingest -----
+
+    def scan(self) -> None:
+        """Ingest every finished file not yet seen; wait for files still being written."""
+        sources = self.bags + ([self.watch] if self.watch else [])
+        try:
+            done, still_open = closed_files(sources)
+        except OSError as e:
+            self.get_logger().error(f'cannot list {sources}: {e}', throttle_duration_sec=10.0)
+            return
+        for f in still_open:
+            key = str(f)
+            if key not in self.waiting:
+                self.waiting.add(key)
+                self.get_logger().info(f'{f}: still being written (no MCAP footer); waiting')
+        for f in done:
+            key = str(f.resolve())
+            if key in self.learner.ingested or key in self.refused:
+                continue
+            self.waiting.discard(str(f))
+            try:
+                n = self.learner.ingest(f, self.topic, self.fallback)
+            except (BagError, ValueError, OSError) as e:
+                self.refused[key] = str(e)
+                self.get_logger().error(f'bag file refused: {e}')
+                continue
+            self.get_logger().info(
+                f'ingested {f}: {n} transitions (replay {len(self.learner.replay or [])}, '
+                f'{self.learner.progress.budget} updates to run); {self.learner.summary.text()}'
+            )
+
+    # ----- training -----
+
+    def train(self) -> None:
+        """Run one slice of updates; checkpoint, announce, and finish one-shot runs."""
+        one_shot = not self.watch
+        if self.done:
+            return
+        if self.learner.agent is None:
+            if one_shot and not self.waiting:
+                self.get_logger().error(f'no usable bag among {self.bags}: nothing to train on')
+                self.finish()
+            return
+        if one_shot and self.waiting:
+            return  # listed files are still being written
+        starts = 0 if one_shot else self.learning_starts
+        if not self.learner.ready(None if starts < 0 else starts):
+            return
+        try:
+            ran = self.learner.update(self.slice)
+        except FloatingPointError as e:
+            self.get_logger().error(f'training diverged, stopping updates: {e}')
+            self.done = True
+            return
+        self.since_save += ran
+        if self.since_save >= self.every or (ran and self.learner.progress.budget == 0):
+            self.save()
+        if one_shot and self.learner.progress.budget == 0:
+            if self.since_save:
+                self.save()
+            self.finish()
+
+    def save(self) -> None:
+        """Write the checkpoint and announce its policy export on the latched topic."""
+        try:
+            path = self.learner.save()
+        except (CheckpointError, OSError) as e:
+            self.get_logger().error(f'checkpoint not written: {e}')
+            return
+        self.since_save = 0
+        self.announced = str(path.resolve())
+        self.pub.publish(String(data=self.announced))
+        m = self.learner.metrics
+        self.get_logger().info(
+            f'checkpoint {path}: {self.learner.agent.num_updates} updates, critic loss '
+            f'{m.get("critic_loss", float("nan")):.4g}, actor loss '
+            f'{m.get("actor_loss", float("nan")):.4g}, alpha {m.get("alpha", float("nan")):.4g}'
+        )
+
+    def finish(self) -> None:
+        """One-shot mode: make sure the announcement is delivered, then exit."""
+        self.done = True
+        self.pub.wait_for_all_acked(Duration(seconds=5))
+        self.get_logger().info(
+            f'done: {self.learner.summary.text()}; {len(self.refused)} file(s) refused; '
+            f'last checkpoint {self.announced}'
+        )
+        rclpy.try_shutdown()
+
+    def publish_diagnostics(self) -> None:
+        """1 Hz: progress, losses, ingested and refused files."""
+        lr = self.learner
+        values = {
+            'updates': lr.agent.num_updates if lr.agent else 0,
+            'budget': lr.progress.budget,
+            'replay': len(lr.replay) if lr.replay is not None else 0,
+            'files_ingested': len(lr.ingested),
+            'files_refused': len(self.refused),
+            'files_waiting': len(self.waiting),
+            'last_checkpoint': self.announced,
+        }
+        values.update({k: f'{v:.4g}' for k, v in lr.metrics.items()})
+        level = DiagnosticStatus.WARN if self.refused else DiagnosticStatus.OK
+        self.diag_pub.publish(diagnostics(self, [status(
+            self, 'trainer', level, lr.summary.text(), values,
+            hardware_id=lr.spec.task if lr.spec else '')]))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run sspg_ros trainer_node``."""
+    try:
+        return run_node(TrainerNode, args)
+    except (ConfigError, CheckpointError, UnknownTaskError, EnvError) as e:
+        print(f'trainer_node: error: {e}')
+        return 2
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,164 @@
+"""
+Learning from bags without ROS: bags written by mcap-ros2-support (as another tool writes them).
+
+Improvement, exact resume, and every kind of bad bag: truncated, corrupted, wrong schema, missing
+topic, gaps, non-finite values, another task.
+"""
+
+import json
+from pathlib import Path
+
+from mcap.reader import make_reader
+from mcap_ros2.writer import Writer as Ros2Writer
+import numpy as np
+import pytest
+from sspg_ros import transition
+from sspg_ros.bag.reader import BagError, read_transitions
+from sspg_ros.bag.rosbag2 import message_definition
+from sspg_ros.bag_learning import BagLearner
+from sspg_ros.config import load_config
+from sspg_ros.envs import make_env
+from sspg_ros.training import evaluate
+
+BANDIT = 'bandit-3goal-2d'
+ARRAY = 'std_msgs/msg/Float64MultiArray'
+
+
+def _msg(t):
+    dims, data = transition.encode(t)
+    return {
+        'layout': {
+            'dim': [{'label': a, 'size': b, 'stride': c} for a, b, c in dims],
+            'data_offset': 0,
+        },
+        'data': data,
+    }
+
+
+def _random_transitions(task, n, seed=0):
+    env = make_env(task)
+    rng = np.random.default_rng(seed)
+    obs, ep, step, out = env.reset(seed=seed), 0, 0, []
+    hi = np.asarray(env.spec.action_high)
+    for _ in range(n):
+        a = rng.uniform(-hi, hi)
+        nxt, r, term, trunc = env.step(a)
+        out.append(transition.Transition(obs, a, r, nxt, term, trunc, ep, step))
+        step += 1
+        if term or trunc:
+            obs, ep, step = env.reset(), ep + 1, 0
+        else:
+            obs = nxt
+    return env, out
+
+
+def write_foreign_bag(path, transitions, environment=None, topic='/transition', chunk=8192):
+    """Write a bare .mcap with mcap-ros2-support: no channel metadata, no metadata.yaml."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, 'wb') as fh:
+        w = Ros2Writer(fh, chunk_size=chunk)
+        schema = w.register_msgdef(ARRAY, message_definition(ARRAY))
+        if environment is not None:
+            s = w.register_msgdef('std_msgs/msg/String', message_definition('std_msgs/msg/String'))
+            w.write_message('/environment', s, {'data': json.dumps(environment)}, 0, 0)
+        for i, t in enumerate(transitions):
+            w.write_message(topic, schema, _msg(t), 1000 + i, 1000 + i)
+        w.finish()
+    return path
+
+
+def _cfg(tmp=None):
+    return load_config('config/bandit.yaml').replace('train', seed=0)
+
+
+def test_training_on_a_bag_improves_the_policy_and_resumes_exactly(tmp_path):
+    env, data = _random_transitions(BANDIT, 1000)
+    bag = write_foreign_bag(tmp_path / 'foreign.mcap', data)
+    cfg = _cfg()
+    learner = BagLearner(cfg, tmp_path / 'run')
+    assert learner.ingest(bag, fallback=env.spec) == 1000
+    assert learner.progress.budget == 1000  # UTD 1 x 1000 transitions
+    eval_env = make_env(BANDIT)
+    eval_env.reset(seed=100)
+    before, _, _ = evaluate(learner.agent, eval_env, 50)
+    assert learner.update(600) == 600
+    learner.save()
+    # a restarted trainer resumes: same replay, budget and updates, and skips the file it has
+    again = BagLearner(cfg, tmp_path / 'run')
+    assert len(again.replay) == 1000 and again.agent.num_updates == 600
+    assert again.progress.budget == 400 and again.ingest(bag) == 0
+    learner.update(400)
+    again.update(400)
+    for (k, a), b in zip(learner.agent.critic.state_dict().items(),
+                         again.agent.critic.state_dict().values()):
+        assert np.array_equal(a.numpy(), b.numpy()), k
+    after, _, _ = evaluate(learner.agent, eval_env, 50)
+    # reward is -distance to the nearest goal (seeded: about -0.45 before, -0.28 after)
+    assert after > before + 0.1, (before, after)
+    assert (tmp_path / 'run' / 'policies').is_dir()
+
+
+def test_bad_bags_are_refused_or_skipped_and_counted(tmp_path):
+    env, data = _random_transitions('InvertedPendulum-v5', 300)
+    good = write_foreign_bag(tmp_path / 'good.mcap', data, env.spec.to_dict(), chunk=2048)
+    raw = good.read_bytes()
+    # truncated: no footer
+    (tmp_path / 'cut.mcap').write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(BagError, match='no MCAP footer'):
+        read_transitions([tmp_path / 'cut.mcap'])
+    # corrupted inside a chunk: that chunk fails its CRC and is skipped, the rest is read
+    with open(good, 'rb') as fh:
+        chunks = sorted(make_reader(fh).get_summary().chunk_indexes,
+                        key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 3
+    bad = bytearray(raw)
+    bad[chunks[1].chunk_start_offset + chunks[1].chunk_length - 20] ^= 0xFF
+    (tmp_path / 'flip.mcap').write_bytes(bytes(bad))
+    got, summary, _ = read_transitions([tmp_path / 'flip.mcap'])
+    assert summary.corrupt_chunks == 1 and 0 < len(got) < 300 and summary.missing > 0
+    # garbage
+    (tmp_path / 'junk.mcap').write_bytes(b'not an mcap file at all' * 10)
+    with pytest.raises(BagError, match='junk.mcap'):
+        read_transitions([tmp_path / 'junk.mcap'])
+    # missing topic / wrong schema
+    write_foreign_bag(tmp_path / 'other.mcap', data, topic='/something_else')
+    with pytest.raises(BagError, match='no transition topic'):
+        read_transitions([tmp_path / 'other.mcap'])
+    with open(tmp_path / 'schema.mcap', 'wb') as fh:
+        w = Ros2Writer(fh)
+        s = w.register_msgdef('std_msgs/msg/String', message_definition('std_msgs/msg/String'))
+        w.write_message('/transition', s, {'data': 'x'}, 0, 0)
+        w.finish()
+    with pytest.raises(BagError, match="has type 'std_msgs/msg/String'"):
+        read_transitions([tmp_path / 'schema.mcap'])
+    # gaps and non-finite values: skipped and counted, never mis-paired
+    # drop three records from the middle of one episode, and poison one in the middle of another
+    runs = [i for i in range(1, len(data) - 4) if data[i - 1].episode == data[i + 3].episode]
+    i, j = runs[0], [k for k in runs if k > runs[0] + 5][0] + 1
+    nan = transition.Transition(
+        data[j].observation * np.nan, data[j].action, 0.0, data[j].next_observation,
+        False, False, data[j].episode, data[j].step,
+    )
+    holey = [nan if k == j else t for k, t in enumerate(data) if k not in (i, i + 1, i + 2)]
+    write_foreign_bag(tmp_path / 'holey.mcap', holey)
+    got, summary, _ = read_transitions([tmp_path / 'holey.mcap'])
+    assert summary.non_finite == 1 and len(got) == 296
+    assert summary.missing == 3 + 1  # the three dropped and the NaN one
+    # another task: refused by a learner of this one
+    learner = BagLearner(_cfg(), tmp_path / 'run')
+    assert learner.ingest(good) == 300
+    _, bandit = _random_transitions(BANDIT, 50)
+    other = write_foreign_bag(tmp_path / 'bandit.mcap', bandit, make_env(BANDIT).spec.to_dict())
+    with pytest.raises(BagError, match='different tasks'):
+        learner.ingest(other)
+    assert len(learner.replay) == 300
+
+
+def test_bag_files_listing(tmp_path):
+    _, data = _random_transitions(BANDIT, 20)
+    write_foreign_bag(tmp_path / 'b' / 'b_1.mcap', data[10:])
+    write_foreign_bag(tmp_path / 'b' / 'b_0.mcap', data[:10])
+    got, summary, _ = read_transitions([tmp_path / 'b'])
+    assert [t.step for t in got] == [t.step for t in data] and summary.missing == 0
+    with pytest.raises(ValueError, match='no such file'):
+        read_transitions([Path(tmp_path / 'nope')])
