@@ -102,7 +102,8 @@ class BagLearner:
         self._build(meta['_spec'])
         assert self.agent is not None and self.replay is not None
         restore_actor(self.agent.actor, self.ckpt, meta)
-        self.agent.load_state(read_tensors(self.ckpt, 'learner.safetensors', meta), meta['learner'])
+        learner = read_tensors(self.ckpt, 'learner.safetensors', meta)
+        self.agent.load_state(learner, meta['learner'])
         self.replay.load_tensors(read_tensors(self.ckpt, 'replay.safetensors', meta))
         state = meta['bag_trainer']
         self.ingested = dict(state['ingested'])

@@ -120,7 +120,6 @@ class ReadSummary:
     non_finite: int = 0
     wrong_size: int = 0
     corrupt_chunks: int = 0
-    refused: list[str] = field(default_factory=list)  # 'file: reason'
     notes: list[str] = field(default_factory=list)
 
     def skipped(self) -> int:
@@ -133,8 +132,7 @@ class ReadSummary:
             f'{self.files} file(s), {self.transitions} transitions; skipped {self.skipped()} '
             f'(repeated {self.repeated}, undecodable {self.undecodable}, non-finite '
             f'{self.non_finite}, wrong size {self.wrong_size}); missing by step index '
-            f'{self.missing}; {self.corrupt_chunks} corrupt chunk(s) skipped; refused '
-            f'{len(self.refused)} file(s)'
+            f'{self.missing}; {self.corrupt_chunks} corrupt chunk(s) skipped'
         )
 
 

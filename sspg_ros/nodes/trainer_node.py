@@ -6,12 +6,11 @@ One-shot mode trains on the listed bags (directories or .mcap files) and exits; 
 (``watch_dir``) ingests every .mcap file below it once its writer has closed it, which closes the
 online loop through ROS alone: sim_bridge + policy_node + recorder + trainer_node. Each
 checkpoint's path goes out on the latched ``checkpoint`` topic. A file that cannot be used is
-logged with the reason, counted, and skipped; the node stays up. Learner: ``sspg_ros.bag_learning``.
+logged with the reason, counted, and skipped; the node stays up. Learner:
+``sspg_ros.bag_learning``.
 """
 
 from __future__ import annotations
-
-from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import rclpy
@@ -37,12 +36,13 @@ class TrainerNode(Node):
             'bag directories or .mcap files to train on', read_only=True)).value)
         self.bags = [b for b in self.bags if b]
         self.watch = p('watch_dir', '', descriptor(
-            "continuous mode: ingest each .mcap file below this directory once it is closed",
+            'continuous mode: ingest each .mcap file below this directory once it is closed',
             read_only=True)).value
         out = p('out', 'runs/trainer', descriptor(
             'run directory: resumable checkpoint/ and announced policies/', read_only=True)).value
         config = p('config', '', descriptor(
-            "YAML preset (e.g. the package's config/cpu.yaml); '' = defaults", read_only=True)).value
+            "YAML preset (e.g. the package's config/cpu.yaml); '' = defaults",
+            read_only=True)).value
         agent = p('agent', 'sspg', descriptor("'sspg' or 'sac'", read_only=True)).value
         env = p('env', '', descriptor(
             'task id, used only for bags without an environment record', read_only=True)).value
@@ -108,7 +108,7 @@ class TrainerNode(Node):
             key = str(f)
             if key not in self.waiting:
                 self.waiting.add(key)
-                self.get_logger().info(f'{f}: still being written (no MCAP footer); waiting')
+                self.get_logger().debug(f'{f}: still being written (no MCAP footer); waiting')
         for f in done:
             key = str(f.resolve())
             if key in self.learner.ingested or key in self.refused:

@@ -1,0 +1,94 @@
+"""
+trainer_node as installed: trains on bags, announces checkpoints that a running policy_node loads.
+
+One-shot mode on a bag written by mcap-ros2-support (with a corrupt file and one from another task
+beside it, which are refused while the node keeps going), and continuous mode closing the online
+loop through ROS alone: sim_bridge + policy_node + recorder + trainer_node.
+"""
+
+import json
+
+import rclpy.qos
+from sspg_ros.core.checkpoint import load_actor
+from sspg_ros.envs import make_env
+from sspg_ros.ros.common import LATCHED_QOS
+from sspg_ros.ros.harness import Process
+from std_msgs.msg import Float64, Float64MultiArray, String
+from test_bag_learning import _random_transitions, write_foreign_bag
+
+TASK = 'InvertedPendulum-v5'
+
+
+def _preset(install):
+    return str(install / 'share' / 'sspg_ros' / 'config' / 'cpu.yaml')
+
+
+def test_one_shot_training_is_announced_and_loaded(install, domain, probe, procs, tmp_path):
+    _, data = _random_transitions(TASK, 600)
+    bags = tmp_path / 'bags'
+    write_foreign_bag(bags / 'foreign.mcap', data)  # no environment record: env parameter
+    (bags / 'broken.mcap').write_bytes(b'\x89MCAP0\r\n' + b'garbage' * 50 + b'\x89MCAP0\r\n')
+    _, bandit = _random_transitions('bandit-3goal-2d', 30)
+    write_foreign_bag(bags / 'other_task.mcap', bandit, make_env('bandit-3goal-2d').spec.to_dict())
+    announced = probe.subscribe(String, 'checkpoint', LATCHED_QOS)
+    meta = probe.subscribe(String, '/policy_node/metadata', LATCHED_QOS)
+    procs.append(Process(install, 'policy_node', {}, domain, tmp_path))
+    probe.wait_for(lambda: len(meta) >= 1, 120, 'policy_node metadata')
+    trainer = Process(
+        install, 'trainer_node',
+        {'bags': f'["{bags}"]', 'out': str(tmp_path / 'run'), 'env': TASK,
+         'config': _preset(install), 'updates': 300, 'checkpoint_every': 200},
+        domain, tmp_path,
+    )
+    procs.append(trainer)
+    assert trainer.wait(300) == 0, trainer.output()
+    log = trainer.output()
+    assert 'broken.mcap' in log and 'bag file refused' in log
+    assert 'different tasks' in log or 'other_task.mcap' in log
+    assert 'ingested' in log and '600 transitions' in log
+    probe.wait_for(lambda: len(announced) >= 1, 60, 'a checkpoint announcement')
+    path = announced[-1].data
+    actor, _ = load_actor(path)
+    assert actor.spec.task == TASK
+    probe.wait_for(
+        lambda: any(json.loads(x.data)['checkpoint'] == path for x in meta), 120,
+        'policy_node to load the announced checkpoint',
+    )
+    assert (tmp_path / 'run' / 'checkpoint' / 'replay.safetensors').is_file()
+
+
+def test_continuous_mode_closes_the_online_loop(install, domain, probe, procs, tmp_path):
+    bags = tmp_path / 'live'
+    announced = probe.subscribe(String, 'checkpoint', LATCHED_QOS)
+    meta = probe.subscribe(String, '/policy_node/metadata', LATCHED_QOS)
+    live = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
+    probe.subscribe(Float64, 'episode_return', rclpy.qos.QoSProfile(depth=100))
+    procs.append(Process(install, 'policy_node', {'max_steps': 2}, domain, tmp_path))
+    procs.append(Process(
+        install, 'recorder',
+        {'output': str(bags / 'run'), 'max_bag_duration_s': 1.0, 'chunk_size_kb': 16},
+        domain, tmp_path,
+    ))
+    procs.append(Process(
+        install, 'trainer_node',
+        {'watch_dir': str(bags), 'out': str(tmp_path / 'run'), 'config': _preset(install),
+         'learning_starts': 256, 'checkpoint_every': 100},
+        domain, tmp_path,
+    ))
+    probe.wait_for(
+        lambda: probe.node.count_subscribers('/transition') >= 2
+        and probe.node.count_publishers('/policy_node/reasoning') > 0,
+        120, 'recorder and policy_node',
+    )
+    procs.append(Process(
+        install, 'sim_bridge', {'env': TASK, 'seed': 1, 'wait_for_subscribers': 2}, domain,
+        tmp_path,
+    ))
+    probe.wait_for(lambda: len(announced) >= 1, 240, 'a checkpoint from the live loop')
+    probe.wait_for(
+        lambda: {json.loads(x.data)['checkpoint'] for x in meta} & {a.data for a in announced},
+        120, 'policy_node to load a trained checkpoint',
+    )
+    # the loop kept running while the policy was swapped
+    n = len(live)
+    probe.wait_for(lambda: len(live) > n + 100, 60, 'the loop to go on after the swap')
