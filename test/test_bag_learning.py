@@ -162,3 +162,30 @@ def test_bag_files_listing(tmp_path):
     assert [t.step for t in got] == [t.step for t in data] and summary.missing == 0
     with pytest.raises(ValueError, match='no such file'):
         read_transitions([Path(tmp_path / 'nope')])
+
+
+def test_evaluate_writes_its_report(tmp_path):
+    env, data = _random_transitions('InvertedPendulum-v5', 400)
+    bag = write_foreign_bag(tmp_path / 'ip.mcap', data, env.spec.to_dict())
+    cfg = load_config('config/cpu.yaml').replace('train', seed=0)
+    learner = BagLearner(cfg, tmp_path / 'run')
+    learner.ingest(bag)
+    learner.update(300)
+    learner.save()
+    from sspg_ros.evaluate import main
+
+    out = tmp_path / 'report'
+    assert main(['--bag', str(bag), '--checkpoint', str(tmp_path / 'run' / 'checkpoint'),
+                 '--out', str(out), '--max-episodes', '5']) == 0
+    text = (out / 'report.md').read_text()
+    assert '| max_steps 1 | 1.00 | 1 | 1 | 1 | 1.00 |' in text
+    for part in ('## Episodes', 'adaptive', 'max_steps 4', 'max_steps 8', 'mean |Q − G|'):
+        assert part in text, part
+    for png in ('steps_histogram.png', 'actions.png', 'value_vs_return.png'):
+        assert (out / png).stat().st_size > 1000
+    # a policy export has no critics: the section says so instead
+    policy = sorted((tmp_path / 'run' / 'policies').iterdir())[-1]
+    assert main(['--bag', str(bag), '--checkpoint', str(policy), '--out', str(out / 'p'),
+                 '--budgets', 'adaptive', '2', '--max-episodes', '2']) == 0
+    assert 'without critics' in (out / 'p' / 'report.md').read_text()
+    assert main(['--bag', str(tmp_path / 'missing'), '--checkpoint', str(policy)]) == 2

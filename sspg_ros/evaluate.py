@@ -1,0 +1,264 @@
+"""
+Offline evaluation by replay: ``ros2 run sspg_ros evaluate --bag B --checkpoint C --out DIR``.
+
+No simulator: the bag's observations go through the checkpoint's policy in recorded order, with
+the evaluation memory carried from step to step as when acting (spec §4.1, §4.6). Reported per
+episode: the logged return and length, and the policy's actions against the logged ones; per
+reasoning budget (adaptive and max_steps 1, 4, 8, as in the paper's Table 8): the distribution of
+reasoning steps; and, when the checkpoint holds its critics (a trainer's ``checkpoint/``, not a
+policy export), the critic ensemble's mean Q(s, a_logged) against the observed discounted return
+G_t = r_t + γ (1 − terminated_t) G_{t+1}, computed within each logged episode. G is cut at the
+end of a time-limited or partially logged episode, so it is biased low near such ends.
+Writes ``DIR/report.md`` with PNG plots beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+import math
+from pathlib import Path
+import sys
+
+import numpy as np
+from sspg_ros.bag.reader import BagError, read_transitions
+from sspg_ros.bag.rosbag2 import BagFormatError
+from sspg_ros.bag_learning import spec_from_environment
+from sspg_ros.core.agent import Agent
+from sspg_ros.core.checkpoint import (
+    CheckpointError,
+    load_actor,
+    read_meta,
+    read_tensors,
+    restore_actor,
+)
+from sspg_ros.transition import Transition
+import torch
+
+
+@dataclass
+class Episode:
+    """One logged episode (in recorded order; it may be partial)."""
+
+    index: int
+    steps: list[Transition]
+
+    @property
+    def logged_return(self) -> float:
+        """Return the sum of logged rewards."""
+        return float(sum(t.reward for t in self.steps))
+
+
+def episodes_of(transitions: list[Transition]) -> list[Episode]:
+    """Group transitions by their episode index, keeping recorded order."""
+    out: list[Episode] = []
+    for t in transitions:
+        if not out or out[-1].index != t.episode:
+            out.append(Episode(t.episode, []))
+        out[-1].steps.append(t)
+    return out
+
+
+def discounted_returns(ep: Episode, gamma: float) -> np.ndarray:
+    """Return G_t within the episode (no bootstrap past its last logged step)."""
+    g, out = 0.0, np.zeros(len(ep.steps))
+    for i in range(len(ep.steps) - 1, -1, -1):
+        t = ep.steps[i]
+        g = t.reward + gamma * (0.0 if t.terminated else 1.0) * g
+        out[i] = g
+    return out
+
+
+def replay_budget(checkpoint: Path, eps: list[Episode], max_steps: int | None, spec):
+    """Act on every logged observation under one budget; return (steps, actions) per episode."""
+    actor, _ = load_actor(checkpoint, expect=spec)
+    r = actor.cfg.reasoning
+    kw = {} if max_steps is None else {
+        'max_steps': max_steps, 'min_steps': min(r.min_steps, max_steps)
+    }
+    steps, actions = [], []
+    for ep in eps:
+        s, a = [], []
+        for t in ep.steps:
+            act, info = actor.act(t.observation, 'eval', **kw)
+            s.append(info.steps)
+            a.append(act)
+        steps.append(np.array(s))
+        actions.append(np.array(a))
+    return steps, actions
+
+
+def critic_values(checkpoint: Path, eps: list[Episode]) -> list[np.ndarray] | None:
+    """Return the critic ensemble's mean Q(s, a_logged) per step, or None without critics."""
+    meta = read_meta(checkpoint)
+    if 'learner.safetensors' not in meta['files']:
+        return None
+    agent = Agent(meta['_config'], meta['_spec'])
+    restore_actor(agent.actor, checkpoint, meta)
+    agent.load_state(read_tensors(checkpoint, 'learner.safetensors', meta), meta['learner'])
+    out = []
+    with torch.no_grad():
+        for ep in eps:
+            s = torch.as_tensor(np.stack([t.observation for t in ep.steps]), dtype=torch.float32)
+            a = torch.as_tensor(np.stack([t.action for t in ep.steps]), dtype=torch.float32)
+            out.append(agent.critic(s, a).mean(-1).numpy())
+    return out
+
+
+def _plots(out: Path, budgets: dict[str, list[np.ndarray]], eps, actions, q, g) -> list[str]:
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    names = []
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    top = max(int(np.concatenate(s).max()) for s in budgets.values())
+    bins = np.arange(0.5, top + 1.5)
+    for name, s in budgets.items():
+        ax.hist(np.concatenate(s), bins=bins, histtype='step', label=name, density=True)
+    ax.set_xlabel('reasoning steps per decision')
+    ax.set_ylabel('fraction of decisions')
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / 'steps_histogram.png', dpi=100)
+    plt.close(fig)
+    names.append('steps_histogram.png')
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    logged = np.stack([t.action for t in eps[0].steps])
+    ax.plot(logged[:, 0], label='logged action[0]')
+    ax.plot(actions[0][:, 0], label='policy action[0] (adaptive)', alpha=0.8)
+    ax.set_xlabel(f'step of episode {eps[0].index}')
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / 'actions.png', dpi=100)
+    plt.close(fig)
+    names.append('actions.png')
+    if q is not None:
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ax.plot(g[0], label='observed discounted return G_t')
+        ax.plot(q[0], label='critic mean Q(s_t, a_t)')
+        ax.set_xlabel(f'step of episode {eps[0].index}')
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / 'value_vs_return.png', dpi=100)
+        plt.close(fig)
+        names.append('value_vs_return.png')
+    return names
+
+
+def evaluate_bags(
+    bags: list[Path], checkpoint: Path, out: Path, budgets: list[int | None],
+    max_episodes: int = 0,
+) -> Path:
+    """Write ``out/report.md`` (and plots) for the bags replayed through the checkpoint."""
+    transitions, summary, env = read_transitions(bags)
+    if not transitions:
+        raise BagError(f'{bags}: no usable transitions ({summary.text()})')
+    spec = spec_from_environment(env, str(bags[0])) if env else None
+    eps = episodes_of(transitions)
+    if max_episodes:
+        eps = eps[:max_episodes]
+    meta = read_meta(checkpoint)
+    gamma = meta['_config'].agent.gamma
+    results = {}
+    for b in budgets:
+        results['adaptive' if b is None else f'max_steps {b}'] = replay_budget(
+            checkpoint, eps, b, spec
+        )
+    first = next(iter(results))
+    actions = results[first][1]
+    q = critic_values(checkpoint, eps)
+    g = [discounted_returns(ep, gamma) for ep in eps]
+    out.mkdir(parents=True, exist_ok=True)
+    plots = _plots(out, {k: v[0] for k, v in results.items()}, eps, actions, q, g)
+    lines = [
+        '# Offline evaluation by replay',
+        '',
+        f'- bags: {", ".join(str(b) for b in bags)}',
+        f'- checkpoint: {checkpoint} ({meta["_spec"].task}, {meta["_config"].agent.algo}, '
+        f'trained for {meta.get("env_steps")} env steps)',
+        f'- read: {summary.text()}',
+        f'- episodes replayed: {len(eps)}, decisions: {sum(len(e.steps) for e in eps)}',
+        '',
+        '## Episodes',
+        '',
+        f'| episode | length | logged return | action RMSE vs logged ({first}) | mean steps |',
+        '|---|---|---|---|---|',
+    ]
+    steps0 = results[first][0]
+    for ep, a, s in zip(eps, actions, steps0):
+        logged = np.stack([t.action for t in ep.steps])
+        rmse = float(np.sqrt(np.mean((a - logged) ** 2)))
+        lines.append(
+            f'| {ep.index} | {len(ep.steps)} | {ep.logged_return:.2f} | {rmse:.4f} | '
+            f'{s.mean():.2f} |'
+        )
+    lines += [
+        '',
+        '## Reasoning steps per decision under each budget (paper Table 8 budgets)',
+        '',
+        '| budget | mean | p50 | p90 | max | share of decisions at the max |',
+        '|---|---|---|---|---|---|',
+    ]
+    for name, (steps, _) in results.items():
+        s = np.concatenate(steps)
+        cap = int(s.max())
+        lines.append(
+            f'| {name} | {s.mean():.2f} | {np.percentile(s, 50):.0f} | '
+            f'{np.percentile(s, 90):.0f} | {cap} | {np.mean(s == cap):.2f} |'
+        )
+    lines += ['', '## Critic value against the observed discounted return', '']
+    if q is None:
+        lines.append(
+            'The checkpoint is a policy export without critics; evaluate a trainer\'s '
+            '`checkpoint/` directory to get this section.'
+        )
+    else:
+        qa, ga = np.concatenate(q), np.concatenate(g)
+        corr = float(np.corrcoef(qa, ga)[0, 1]) if qa.std() > 0 and ga.std() > 0 else math.nan
+        lines += [
+            f'γ = {gamma}. Over {len(qa)} steps: mean Q {qa.mean():.3f}, mean G {ga.mean():.3f}, '
+            f'mean |Q − G| {np.abs(qa - ga).mean():.3f}, correlation {corr:.3f}.',
+        ]
+    lines += [''] + [f'![{p}]({p})' for p in plots] + ['']
+    report = out / 'report.md'
+    report.write_text('\n'.join(lines))
+    return report
+
+
+def parse_budget(text: str) -> int | None:
+    """Parse 'adaptive' or a step count."""
+    if text == 'adaptive':
+        return None
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f'budget {text!r}: a step count must be >= 1')
+    return n
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run sspg_ros evaluate`` and ``sspg_evaluate``."""
+    ap = argparse.ArgumentParser(prog='evaluate', description=__doc__.split('\n')[1])
+    ap.add_argument('--bag', action='append', required=True, type=Path, help='bag dir or .mcap')
+    ap.add_argument('--checkpoint', required=True, type=Path)
+    ap.add_argument('--out', type=Path, default=Path('report'))
+    ap.add_argument(
+        '--budgets', nargs='+', type=parse_budget, default=[None, 1, 4, 8],
+        help="reasoning budgets: 'adaptive' and/or max step counts (default: adaptive 1 4 8)",
+    )
+    ap.add_argument('--max-episodes', type=int, default=0, help='0: every logged episode')
+    args = ap.parse_args([a for a in (argv if argv is not None else sys.argv[1:])
+                          if a != '--ros-args'])
+    try:
+        report = evaluate_bags(args.bag, args.checkpoint, args.out, args.budgets,
+                               args.max_episodes)
+    except (BagError, BagFormatError, CheckpointError) as e:
+        print(f'evaluate: error: {e}', file=sys.stderr)
+        return 2
+    print(f'wrote {report}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
