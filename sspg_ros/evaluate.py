@@ -211,7 +211,7 @@ def evaluate_bags(
     lines += ['', '## Critic value against the observed discounted return', '']
     if q is None:
         lines.append(
-            'The checkpoint is a policy export without critics; evaluate a trainer\'s '
+            "The checkpoint is a policy export without critics; evaluate a trainer's "
             '`checkpoint/` directory to get this section.'
         )
     else:

@@ -131,6 +131,31 @@ def test_recorded_bag_equals_what_sim_bridge_published(install, domain, probe, p
             for _, ch, _, m in reader.iter_decoded_messages(topics=['/transition']):
                 decoded.append(transition.decode(m.layout.dim, m.data))
     assert len(decoded) == len(expected) and all(_same(a, b) for a, b in zip(decoded, expected))
+    # 4. the player republishes the recorded observations to a live policy_node; as fast as
+    # possible, so this one queues its observations instead of keeping only the latest
+    procs[0].stop()
+    actions = probe.subscribe(Float64MultiArray, 'action', rclpy.qos.QoSProfile(depth=5000))
+    procs.append(Process(
+        install, 'policy_node',
+        {'max_steps': 1, 'qos_overrides./observation.subscription.depth': 10000},
+        domain, tmp_path,
+    ))
+    probe.wait_for(
+        lambda: probe.node.count_subscribers('/observation') == 1, 120, 'a new policy_node'
+    )
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+        conn = [c for c in r.connections if c.topic == '/observation']
+        tags = [r.deserialize(raw, c.msgtype).layout.dim[0].label
+                for c, _, raw in r.messages(conn)]
+    assert len(tags) >= len(expected)
+    player = Process(
+        install, 'player', {'bag': str(bag), 'topics': '["/observation"]', 'rate': 0.0},
+        domain, tmp_path,
+    )
+    procs.append(player)
+    assert player.wait(120) == 0, player.output()
+    probe.wait_for(lambda: len(actions) >= len(tags), 120, f'{len(tags)} actions')
+    assert [a.layout.dim[0].label for a in actions[: len(tags)]] == tags
 
 
 def test_killed_recorder_is_recovered_up_to_the_last_chunk(

@@ -1,0 +1,111 @@
+"""
+player: republish a bag's topics in time order (``ros2 bag play`` where rosbag2 is installed).
+
+``ros2 run sspg_ros player --ros-args -p bag:=bags/run1 -p topics:="['/observation']"``.
+Messages go out as the recorded CDR bytes, on the recorded topic names, with each topic's recorded
+reliability and durability, spaced by their log times divided by ``rate`` (0: as fast as
+possible). With ``wait_for_subscribers`` each topic waits for a subscriber before the first
+message, so a live policy_node misses nothing. The node exits when the bag is played out.
+"""
+
+from __future__ import annotations
+
+import time
+
+from mcap.reader import make_reader
+import rclpy
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sspg_ros.bag import rosbag2
+from sspg_ros.nodes.recorder import message_class
+from sspg_ros.ros.common import descriptor, run_node
+import yaml
+
+
+def _qos(channel_metadata: dict[str, str]) -> QoSProfile:
+    try:
+        offered = yaml.safe_load(channel_metadata.get('offered_qos_profiles', '')) or []
+    except yaml.YAMLError:
+        offered = []
+    reliable = all(p.get('reliability', 'reliable') in ('reliable', 1) for p in offered)
+    latched = bool(offered) and all(
+        p.get('durability') in ('transient_local', 1) for p in offered
+    )
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=1000,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+class Player(Node):
+    """Publish every message of a bag once, in log-time order."""
+
+    def __init__(self) -> None:
+        super().__init__('player')
+        p = self.declare_parameter
+        bag = p('bag', '', descriptor('bag directory or .mcap file', read_only=True)).value
+        topics = [t for t in p('topics', [''], descriptor(
+            "topics to play ('': all)", read_only=True)).value if t]
+        self.rate = p('rate', 1.0, descriptor(
+            'playback speed factor (0: as fast as possible)', read_only=True,
+            float_range=(0.0, 1000.0))).value
+        self.wait = p('wait_for_subscribers', True, descriptor(
+            'wait for a subscriber on each topic before its first message',
+            read_only=True)).value
+        if not bag:
+            raise ValueError('parameter bag is empty: name a bag directory or .mcap file')
+        self.files = rosbag2.bag_files(bag)
+        self.topics = set(topics)
+        self.pubs: dict[str, object] = {}
+        self.sent = 0
+        self.timer = self.create_timer(0.05, self.start)
+
+    def _publisher(self, channel, schema):
+        pub = self.pubs.get(channel.topic)
+        if pub is None:
+            pub = self.create_publisher(
+                message_class(schema.name), channel.topic, _qos(channel.metadata)
+            )
+            self.pubs[channel.topic] = pub
+            if self.wait:
+                while rclpy.ok() and pub.get_subscription_count() == 0:
+                    time.sleep(0.01)
+        return pub
+
+    def start(self) -> None:
+        """Play the whole bag (once), then shut down."""
+        self.timer.cancel()
+        t0_log = t0_wall = None
+        for f in self.files:
+            with open(f, 'rb') as fh:
+                for schema, channel, msg in make_reader(fh).iter_messages(
+                    topics=sorted(self.topics) or None
+                ):
+                    if schema is None or not rclpy.ok():
+                        continue
+                    pub = self._publisher(channel, schema)
+                    if self.rate > 0:
+                        if t0_log is None:
+                            t0_log, t0_wall = msg.log_time, time.monotonic()
+                        due = t0_wall + (msg.log_time - t0_log) / 1e9 / self.rate
+                        delay = due - time.monotonic()
+                        if delay > 0:
+                            time.sleep(delay)
+                    pub.publish(msg.data)
+                    self.sent += 1
+        for pub in self.pubs.values():
+            pub.wait_for_all_acked(Duration(seconds=10))
+        self.get_logger().info(f'played {self.sent} messages from {len(self.files)} file(s)')
+        rclpy.try_shutdown()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run sspg_ros player``."""
+    return run_node(Player, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
