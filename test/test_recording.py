@@ -85,8 +85,9 @@ def test_recorded_bag_equals_what_sim_bridge_published(install, domain, probe, p
     bag = tmp_path / 'loop_bag'
     live, returns, rec, sim = _start_loop(
         install, domain, probe, procs, tmp_path,
-        {'output': str(bag), 'compression': 'zstd', 'max_bag_size_mb': 0,
-         'chunk_size_kb': 64}, episodes=2,
+        {'output': str(bag), 'compression': 'zstd', 'max_bag_size_mb': 0, 'chunk_size_kb': 64,
+         'topics': '["transition", "environment", "observation", "episode_return"]'},
+        episodes=2,
     )
     assert sim.wait(240) == 0, sim.output()
     probe.wait_for(lambda: len(returns) >= 2, 60, 'two episode returns')

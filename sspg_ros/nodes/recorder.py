@@ -2,10 +2,13 @@
 recorder: write topics into a rosbag2-style MCAP bag (``ros2 bag record -s mcap`` where installed).
 
 ``ros2 run sspg_ros recorder --ros-args -p output:=bags/run1 -p max_bag_duration_s:=30.0``. A
-separate process, so recording costs the control loop nothing but the DDS send; messages are
-stored as the serialized bytes received (no decode, no re-encode). Each topic is subscribed once a
-publisher appears, with reliability and durability matched to what the publishers offer (as
-rosbag2 does). SIGINT or SIGTERM finalises the bag; after a SIGKILL, ``sspg_bag_recover`` restores
+separate process, so recording costs the control loop little more than the DDS send; messages are
+stored as the serialized bytes received (no decode, no re-encode), with their DDS receive time as
+the log time. The readers live on a helper node that no executor spins: a 50 Hz timer drains
+every reader's queue in one callback, instead of paying the executor's per-message wake-up for
+each record (that cost the loop a third of its rate, measured). Each topic is subscribed once a
+publisher appears (sspg_ros's own topics at once), with reliability and durability matched to
+what the publishers offer (as rosbag2 does). SIGINT or SIGTERM finalises the bag; after a SIGKILL, ``sspg_bag_recover`` restores
 everything up to the last complete chunk. Format: ``sspg_ros.bag.writer``.
 """
 
@@ -21,14 +24,10 @@ from sspg_ros.bag.rosbag2 import BagFormatError, qos_dict, TopicInfo
 from sspg_ros.bag.writer import BagWriter
 from sspg_ros.ros.common import descriptor, diagnostics, run_node, status
 
-DEFAULT_TOPICS = [
-    'transition',
-    'environment',
-    'observation',
-    'action',
-    'episode_return',
-    'episode_length',
-]
+# The transition record already holds (s, a, r, s', terminated, truncated): recording the
+# observation and action topics too would triple the messages per step (add them to ``topics``
+# to replay them to a live policy_node with the player).
+DEFAULT_TOPICS = ['transition', 'environment', 'episode_return', 'episode_length']
 
 # sspg_ros's own topic contract (README, "Topics"): these are subscribed at once, before their
 # publishers appear, so a recorder started first misses nothing. Others are discovered.
@@ -87,7 +86,11 @@ class Recorder(Node):
         self.topics = {self.resolve_topic_name(t): t for t in self.wanted}
         self.subscribed: dict[str, object] = {}
         self.count = 0
+        # readers on a node no executor spins: drained in batches by self.drain
+        self.readers = Node(f'{self.get_name()}_readers', namespace=self.get_namespace(),
+                            context=self.context, start_parameter_services=False)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_timer(0.02, self.drain)
         self.create_timer(0.1, self.discover)
         self.create_timer(1.0, self.publish_diagnostics)
         self.discover()
@@ -129,7 +132,7 @@ class Recorder(Node):
                 continue
             qos = QoSProfile(
                 history=HistoryPolicy.KEEP_LAST,
-                depth=1000,
+                depth=10000,
                 reliability=(
                     ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT
                 ),
@@ -137,19 +140,25 @@ class Recorder(Node):
                     DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE
                 ),
             )
-            self.subscribed[name] = self.create_subscription(
-                cls, name, self._callback(name), qos, raw=True
+            self.subscribed[name] = self.readers.create_subscription(
+                cls, name, lambda _: None, qos, raw=True
             )
             self.get_logger().info(f'recording {name} ({type_name})')
 
-    def _callback(self, name: str):
+    def drain(self) -> None:
+        """Write every message waiting in every reader (log time: the DDS receive time)."""
         write = self.writer.write
-
-        def on_message(data: bytes, info: dict) -> None:
-            write(name, data, time.time_ns(), int(info.get('source_timestamp', 0)))
-            self.count += 1
-
-        return on_message
+        for name, sub in self.subscribed.items():
+            if sub is None:
+                continue
+            while True:
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, True)
+                if got is None:
+                    break
+                data, info = got
+                write(name, data, int(info['received_timestamp']), int(info['source_timestamp']))
+                self.count += 1
 
     def publish_diagnostics(self) -> None:
         """1 Hz: messages per topic, files, topics still waiting for a publisher."""
@@ -163,7 +172,9 @@ class Recorder(Node):
 
     def close(self) -> None:
         """Finalise the bag (SIGINT, SIGTERM, or the end of the run)."""
+        self.drain()
         self.writer.close()
+        self.readers.destroy_node()
         self.get_logger().info(
             f'bag {self.writer.dir} closed: {self.count} messages in '
             f'{len(self.writer.files)} file(s)'
