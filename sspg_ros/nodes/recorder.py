@@ -9,7 +9,8 @@ every reader's queue in one callback, instead of paying the executor's per-messa
 each record (that cost the loop a third of its rate, measured). Each topic is subscribed once a
 publisher appears (sspg_ros's own topics at once), with reliability and durability matched to
 what the publishers offer (as rosbag2 does). SIGINT or SIGTERM finalises the bag; after a
-SIGKILL, ``sspg_bag_recover`` restores everything up to the last complete chunk. Format: ``sspg_ros.bag.writer``.
+SIGKILL, ``sspg_bag_recover`` restores everything up to the last complete chunk. Format:
+``sspg_ros.bag.writer``.
 """
 
 from __future__ import annotations
