@@ -37,7 +37,8 @@ def test_install_layout_is_what_ros2_run_uses(install, monkeypatch):
     previous = os.environ.get('AMENT_PREFIX_PATH', '')
     monkeypatch.setenv('AMENT_PREFIX_PATH', f'{install}{os.pathsep}{previous}')
     assert Path(get_package_prefix('sspg_ros')) == install
-    for exe in ('policy_node', 'sim_bridge', 'sspg_train'):
+    for exe in ('policy_node', 'sim_bridge', 'recorder', 'trainer_node', 'player', 'evaluate',
+                'sspg_bag_recover', 'sspg_train'):
         path = install / 'lib' / 'sspg_ros' / exe
         assert path.is_file() and os.access(path, os.X_OK), path
     share = install / 'share' / 'sspg_ros'
