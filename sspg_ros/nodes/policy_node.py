@@ -41,11 +41,13 @@ from sspg_ros.ros.common import (
     first_label,
     labelled_msg,
     LATCHED_QOS,
+    quiet_publisher as quiet,
     run_node,
     STATS_QOS,
     status,
     Throttle,
 )
+from sspg_ros.ros.fast_subscription import FastSubscription
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 import torch
@@ -117,20 +119,21 @@ class PolicyNode(Node):
         self.lock = threading.Lock()
         self.warn = Throttle(self)
         qos = QoSOverridingOptions.with_default_policies()
-        control, admin = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
+        admin = MutuallyExclusiveCallbackGroup()
         self.action_pub = self.create_publisher(
             Float64MultiArray, 'action', CONTROL_QOS, qos_overriding_options=qos
         )
-        self.stats_pub = self.create_publisher(Float64MultiArray, '~/reasoning', STATS_QOS)
-        self.meta_pub = self.create_publisher(String, '~/metadata', LATCHED_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.stats_pub = quiet(self, Float64MultiArray, '~/reasoning', STATS_QOS)
+        self.meta_pub = quiet(self, String, '~/metadata', LATCHED_QOS)
+        self.diag_pub = quiet(self, DiagnosticArray, '/diagnostics', 10)
         self.load(self.path or str(default_checkpoint()))  # before subscribing: no tick without it
-        self.create_subscription(
+        # the control path: its own thread and wait set (sspg_ros.ros.fast_subscription)
+        self.observations = FastSubscription(
+            self,
             Float64MultiArray,
             'observation',
-            self.on_observation,
             CONTROL_QOS,
-            callback_group=control,
+            self.on_observation,
             qos_overriding_options=qos,
         )
         self.create_subscription(
@@ -140,6 +143,10 @@ class PolicyNode(Node):
         self.create_service(Trigger, '~/reload', self.on_reload, callback_group=admin)
         self.create_timer(1.0, self.publish_diagnostics, callback_group=admin)
         self.add_on_set_parameters_callback(self.on_parameters)
+
+    def close(self) -> None:
+        """Stop the control thread."""
+        self.observations.close()
 
     def _declare(self, name: str, default: object, text: str, **kw: object) -> object:
         """Declare a parameter; an invalid override is logged and replaced by the default."""

@@ -9,8 +9,11 @@ latest action, as hardware would. Topics, parameters and QoS are listed in the R
 
 from __future__ import annotations
 
+import functools
 import json
+import threading
 import time
+from typing import Any, Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import rclpy
@@ -33,13 +36,26 @@ from sspg_ros.ros.common import (
     first_label,
     labelled_msg,
     LATCHED_QOS,
+    quiet_publisher as quiet,
     RECORD_QOS,
     run_node,
     status,
     Throttle,
 )
+from sspg_ros.ros.fast_subscription import FastSubscription
 from std_msgs.msg import Bool, Float64, Float64MultiArray, Int32, String
 from std_srvs.srv import Trigger
+
+
+def _locked(method: Callable) -> Callable:
+    """Run a callback under the node's lock (the action thread and the executor share state)."""
+
+    @functools.wraps(method)
+    def wrapper(self: 'SimBridge', *args: Any) -> Any:
+        with self.lock:
+            return method(self, *args)
+
+    return wrapper
 
 
 class SimBridge(Node):
@@ -109,25 +125,27 @@ class SimBridge(Node):
         self.transition_pub = pub(
             Float64MultiArray, 'transition', RECORD_QOS, qos_overriding_options=qos
         )
-        self.reward_pub = pub(Float64, 'reward', EVENT_QOS)
-        self.terminated_pub = pub(Bool, 'terminated', EVENT_QOS)
-        self.truncated_pub = pub(Bool, 'truncated', EVENT_QOS)
-        self.return_pub = pub(Float64, 'episode_return', EVENT_QOS)
-        self.length_pub = pub(Int32, 'episode_length', EVENT_QOS)
-        self.clock_pub = pub(Clock, '/clock', QoSProfile(depth=10))
-        self.diag_pub = pub(DiagnosticArray, '/diagnostics', 10)
+        self.reward_pub = quiet(self, Float64, 'reward', EVENT_QOS)
+        self.terminated_pub = quiet(self, Bool, 'terminated', EVENT_QOS)
+        self.truncated_pub = quiet(self, Bool, 'truncated', EVENT_QOS)
+        self.return_pub = quiet(self, Float64, 'episode_return', EVENT_QOS)
+        self.length_pub = quiet(self, Int32, 'episode_length', EVENT_QOS)
+        self.clock_pub = quiet(self, Clock, '/clock', QoSProfile(depth=10))
+        self.diag_pub = quiet(self, DiagnosticArray, '/diagnostics', 10)
         # the task's identity for recorders and trainers (bags from different tasks never mix)
-        self.env_pub = pub(String, 'environment', LATCHED_QOS)
+        self.env_pub = quiet(self, String, 'environment', LATCHED_QOS)
         info = dict(spec.to_dict(), control_period_s=self.period, max_episode_steps=limit,
                     seed=seed, mode=self.mode)
         self.env_pub.publish(String(data=json.dumps(info)))
         group = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(
+        # one lock serialises the action thread (below) with the timers and the reset service
+        self.lock = threading.Lock()
+        self.actions = FastSubscription(
+            self,
             Float64MultiArray,
             'action',
-            self.on_action,
             CONTROL_QOS,
-            callback_group=group,
+            self.on_action,
             qos_overriding_options=qos,
         )
         self.create_service(Trigger, '~/reset', self.on_reset, callback_group=group)
@@ -199,6 +217,7 @@ class SimBridge(Node):
                 f'length {out.episode_length}'
             )
 
+    @_locked
     def lockstep_tick(self) -> None:
         """Start once a policy is connected; hold the safe action when one is late."""
         if not self.started:
@@ -224,11 +243,13 @@ class SimBridge(Node):
         elif waited * 1e3 > self.timeout:
             self.step(None)
 
+    @_locked
     def realtime_tick(self) -> None:
         """Step with the latest action every control period."""
         self.started = True
         self.step(self.latest)
 
+    @_locked
     def on_action(self, msg: Float64MultiArray) -> None:
         """Lockstep: step on the action for the current observation; real-time: keep the latest."""
         if self.mode == 'realtime':
@@ -250,6 +271,7 @@ class SimBridge(Node):
             self.connected, self.t0, self.steps = True, time.perf_counter(), 0
         self.step(list(msg.data))
 
+    @_locked
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """End the current episode without a transition and start a new one."""
         self.sim.restart_episode()
@@ -311,7 +333,8 @@ class SimBridge(Node):
         )
 
     def close(self) -> None:
-        """Release the simulator."""
+        """Stop the action thread and release the simulator."""
+        self.actions.close()
         self.sim.env.close()
 
 

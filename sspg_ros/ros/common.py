@@ -17,6 +17,7 @@ from typing import Any, Callable, Sequence
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -35,6 +36,20 @@ RECORD_QOS = _qos(1000)
 STATS_QOS = _qos(10, reliable=False)
 LATCHED_QOS = _qos(1, latched=True)
 EVENT_QOS = _qos(100)
+
+
+def quiet_publisher(node: Node, msg_type: Any, topic: str, qos: Any) -> Any:
+    """
+    Create a publisher without QoS event handlers (incompatible-QoS and -type warnings).
+
+    rclpy re-adds every event handler of every entity to the wait set on each executor wake-up:
+    with a dozen publishers that was over half of sim_bridge's CPU time per step (cProfile,
+    InvertedPendulum lockstep). Used for the secondary topics; ``observation``, ``action`` and
+    ``transition`` keep the default handlers, so a QoS mismatch there is still reported.
+    """
+    return node.create_publisher(
+        msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)
+    )
 
 
 def make_executor() -> Executor:

@@ -1,0 +1,78 @@
+"""
+A control-path subscription served by its own thread and one reused wait set.
+
+rclpy's executors rebuild the wait set from every entity of every node on each wake-up (services,
+parameter services, timers, QoS event handlers, guard conditions). For a lockstep loop at a few
+hundred hertz that is most of a node's CPU time per step (cProfile of sim_bridge: the executor's
+``_wait_for_ready_callbacks`` took 4.6 of 7.9 s). Here the subscription lives on a helper node
+that no executor spins; a thread waits on a wait set holding just it and a stop guard, takes every
+message that is ready and calls the handler. Everything else of the node (parameters, services,
+timers) stays on the normal executor. The wait set is the one rclpy's executor itself uses
+(``rclpy.impl.implementation_singleton``, rclpy 7.1 / Jazzy).
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any, Callable
+
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+
+
+class FastSubscription:
+    """Call ``handler(msg)`` from a dedicated thread for every message on ``topic``."""
+
+    def __init__(
+        self,
+        node: Node,
+        msg_type: Any,
+        topic: str,
+        qos: Any,
+        handler: Callable[[Any], None],
+        **kwargs: Any,
+    ) -> None:
+        self.helper = Node(
+            f'{node.get_name()}_control',
+            namespace=node.get_namespace(),
+            context=node.context,
+            start_parameter_services=False,
+        )
+        self.context = node.context
+        self.sub = self.helper.create_subscription(msg_type, topic, lambda _: None, qos, **kwargs)
+        self.guard = self.helper.create_guard_condition(lambda: None)
+        self.handler, self.log = handler, node.get_logger()
+        self.stopping = False
+        self.thread = threading.Thread(target=self._run, name=f'{topic} reader', daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        sub, guard = self.sub, self.guard
+        with sub.handle, guard.handle, self.context.handle:
+            wait_set = _rclpy.WaitSet(1, 1, 0, 0, 0, 0, self.context.handle)
+            while not self.stopping and self.context.ok():
+                wait_set.clear_entities()
+                wait_set.add_subscription(sub.handle)
+                wait_set.add_guard_condition(guard.handle)
+                wait_set.wait(200_000_000)  # ns; the guard wakes it at once on close()
+                if sub.handle.pointer not in wait_set.get_ready_entities('subscription'):
+                    continue
+                while not self.stopping:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                    if taken is None:
+                        break
+                    try:
+                        self.handler(taken[0])
+                    except Exception as e:  # noqa: B902 - a bad message must not end the loop
+                        self.log.error(f'{sub.topic_name}: handler failed: {e!r}')
+
+    def count_publishers(self) -> int:
+        """Return the number of matched publishers."""
+        return self.helper.count_publishers(self.sub.topic_name)
+
+    def close(self) -> None:
+        """Stop the thread and destroy the helper node."""
+        self.stopping = True
+        self.guard.trigger()
+        self.thread.join(timeout=5)
+        self.helper.destroy_node()
