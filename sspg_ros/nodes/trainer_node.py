@@ -108,7 +108,9 @@ class TrainerNode(Node):
             key = str(f)
             if key not in self.waiting:
                 self.waiting.add(key)
-                self.get_logger().debug(f'{f}: still being written (no MCAP footer); waiting')
+                log = self.get_logger().debug if self.watch else self.get_logger().warn
+                log(f'{f}: still being written (no MCAP footer); waiting for its writer to close '
+                    'it (after a crash: sspg_bag_recover)')
         for f in done:
             key = str(f.resolve())
             if key in self.learner.ingested or key in self.refused:
