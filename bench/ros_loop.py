@@ -67,7 +67,9 @@ def in_process_rate(ckpt: Path, max_steps: int, seconds: float) -> float:
 class Loop:
     """sim_bridge + policy_node on a fresh domain, observed by a probe."""
 
-    def __init__(self, install: Path, max_steps: int, log_dir: Path) -> None:
+    def __init__(
+        self, install: Path, max_steps: int, log_dir: Path, checkpoint: str = ''
+    ) -> None:
         self.domain = next_domain()
         self.probe = Probe(self.domain)
         self.records = self.probe.subscribe(
@@ -77,7 +79,11 @@ class Loop:
             DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=100)
         )
         self.policy = Process(
-            install, 'policy_node', {'max_steps': max_steps}, self.domain, log_dir
+            install,
+            'policy_node',
+            {'max_steps': max_steps, **({'checkpoint': checkpoint} if checkpoint else {})},
+            self.domain,
+            log_dir,
         )
         self.sim = Process(
             install,

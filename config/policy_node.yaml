@@ -6,6 +6,6 @@
     max_steps: 0            # 0: adaptive up to 16
     min_steps: 2
     psrf_threshold: 1.1
-    num_chains: 64
+    num_chains: 0           # the checkpoint's: 64 for SSPG, 1 for SAC
     deadline_ms: 0.0        # 0: no deadline
     torch_threads: 1

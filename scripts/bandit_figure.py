@@ -3,23 +3,54 @@ Positional-bandit expressiveness figure: SSPG against SAC on the same plumbing (
 
 Trains both agents with ``config/bandit.yaml`` for each goal count, draws 400 sampled evaluation
 actions from each (SAC too: its stochastic policy, not its mean), and writes a scatter plot and a
-CSV of goal-assignment frequencies::
+CSV of goal-assignment frequencies, and the quantised transition matrix of SSPG's BT-policy (paper
+App. F.1): 1000 beliefs drawn uniformly within 0.2 of each goal; entry (i, j) is the mean over the
+beliefs near goal i of the total BT density of the beliefs near goal j, normalised per row::
 
     .venv/bin/python scripts/bandit_figure.py --goals 3 --out docs/figures
 """
 
 import argparse
+import math
 from pathlib import Path
 
 import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 from sspg_ros.config import load_config, sac_config
+from sspg_ros.core.distributions import tanh_gaussian_log_prob
 from sspg_ros.training import Trainer
+import torch
+
+
+def transition_matrix(agent, env, n: int = 1000, radius: float = 0.2, seed: int = 0):
+    """Quantised RMC transition matrix [G, G] of the BT-policy (rows: from goal i)."""
+    rng = np.random.default_rng(seed)
+    c = torch.tensor(env.spec.action_high, dtype=torch.float32)
+    near = []
+    for g in env.goals:
+        r = radius * np.sqrt(rng.uniform(size=n))
+        ang = rng.uniform(0, 2 * np.pi, size=n)
+        pts = g + np.stack([r * np.cos(ang), r * np.sin(ang)], 1)
+        near.append(torch.tensor(np.clip(pts, -0.999 * c.numpy(), 0.999 * c.numpy()),
+                                 dtype=torch.float32))
+    s = torch.zeros(n, env.spec.obs_dim)
+    logp = torch.zeros(len(near), len(near))
+    policy = agent.policy
+    with torch.no_grad():
+        policy.body.ensure_projected()
+        for i, b in enumerate(near):
+            mu, log_std = policy(policy.inputs(s, b))
+            for j, b2 in enumerate(near):
+                u = torch.atanh(b2 / c)  # [n, d]
+                lp = tanh_gaussian_log_prob(u.unsqueeze(0), mu.unsqueeze(1), log_std.unsqueeze(1))
+                # log mean over from-beliefs of the summed density over to-beliefs
+                logp[i, j] = torch.logsumexp(torch.logsumexp(lp, 1), 0) - math.log(n)
+    return torch.softmax(logp, dim=1).numpy()
 
 
 def sample_actions(algo: str, goals: int, seed: int, out: Path, n: int = 400):
-    """Train one agent and return (env, actions [n, 2])."""
+    """Train one agent and return (env, actions [n, 2], agent)."""
     cfg = load_config('config/bandit.yaml')
     cfg = cfg.replace('train', env=f'bandit-{goals}goal-2d', seed=seed)
     if algo == 'sac':
@@ -28,7 +59,7 @@ def sample_actions(algo: str, goals: int, seed: int, out: Path, n: int = 400):
     trainer = Trainer(cfg, run_dir, resume=False, log=lambda s: None)
     trainer.run(progress=False)
     actions = np.array([trainer.agent.actor.act(np.zeros(1), 'eval')[0] for _ in range(n)])
-    return trainer.env, actions
+    return trainer.env, actions, trainer.agent
 
 
 def main() -> None:
@@ -45,9 +76,12 @@ def main() -> None:
                              squeeze=False)
     header = ','.join(f'goal{i}' for i in range(max(args.goals)))
     rows = [f'goals,algo,seed,{header},mean_reward']
+    matrices = []
     for r, goals in enumerate(args.goals):
         for c, algo in enumerate(('sspg', 'sac')):
-            env, actions = sample_actions(algo, goals, args.seed, args.runs)
+            env, actions, agent = sample_actions(algo, goals, args.seed, args.runs)
+            if algo == 'sspg':
+                matrices.append((goals, transition_matrix(agent, env, seed=args.seed)))
             freq = np.bincount(env.nearest_goal(actions), minlength=goals) / len(actions)
             pad = [''] * (max(args.goals) - goals)
             rows.append(f'{goals},{algo},{args.seed},' + ','.join(f'{f:.3f}' for f in freq)
@@ -64,6 +98,22 @@ def main() -> None:
     fig.tight_layout()
     fig.savefig(args.out / 'bandit_scatter.png', dpi=90)
     (args.out / 'bandit_frequencies.csv').write_text('\n'.join(rows) + '\n')
+    fig, axes = plt.subplots(1, len(matrices), figsize=(3.2 * len(matrices), 3), squeeze=False)
+    lines = ['goals,from_goal,' + ','.join(f'to_goal{j}' for j in range(max(args.goals)))]
+    for ax, (goals, m) in zip(axes[0], matrices):
+        ax.imshow(m, vmin=0, vmax=1, cmap='viridis')
+        for i in range(goals):
+            for j in range(goals):
+                ax.text(j, i, f'{m[i, j]:.2f}', ha='center', va='center', color='w', fontsize=8)
+            lines.append(f'{goals},{i},' + ','.join(f'{x:.4f}' for x in m[i]))
+        ax.set_xlabel('to goal')
+        ax.set_ylabel('from goal')
+        ax.set_title(f'{goals} goals')
+        print(f'{goals} goals transition matrix:\n{np.round(m, 3)}')
+    fig.tight_layout()
+    fig.savefig(args.out / 'bandit_transition_matrix.png', dpi=90)
+    plt.close(fig)
+    (args.out / 'bandit_transition_matrix.csv').write_text('\n'.join(lines) + '\n')
 
 
 if __name__ == '__main__':

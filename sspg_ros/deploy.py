@@ -50,7 +50,7 @@ class Budget:
     min_steps: int = 2
     psrf_threshold: float = 1.1
     deadline_ms: float = 0.0  # 0: no wall-clock deadline
-    num_chains: int = 64
+    num_chains: int = 0  # 0: the checkpoint's reasoning.num_chains
 
     def validate(self) -> None:
         """Raise ValueError naming the parameter and value that cannot work."""
@@ -62,8 +62,11 @@ class Budget:
             raise ValueError(f'psrf_threshold={self.psrf_threshold} must be a finite value > 1')
         if not (self.deadline_ms >= 0.0 and math.isfinite(self.deadline_ms)):
             raise ValueError(f'deadline_ms={self.deadline_ms} must be >= 0')
-        if self.num_chains < 2:
-            raise ValueError(f'num_chains={self.num_chains} must be >= 2')
+        if self.num_chains == 1 or self.num_chains < 0:
+            raise ValueError(
+                f'num_chains={self.num_chains} must be >= 2 (the PSRF needs 2 chains), or 0 '
+                "for the checkpoint's"
+            )
 
     def replace(self, **changes: object) -> 'Budget':
         """Return a validated copy with changes."""

@@ -138,7 +138,7 @@ def test_budget_parameters_reset_and_bad_input(install, domain, probe, procs, tm
     assert -3.0 <= action.data[0] <= 3.0
     # invalid values are refused with a reason
     for name, value, reason in (
-        ('num_chains', 1, 'num_chains out of range'),
+        ('num_chains', 1, 'num_chains=1 must be >= 2'),
         ('psrf_threshold', 0.5, 'psrf_threshold out of range'),
         ('psrf_threshold', 1.0, 'psrf_threshold=1.0 must be'),
         ('max_steps', -1, 'max_steps out of range'),

@@ -74,7 +74,11 @@ BUDGET_PARAMS = {
         'wall-clock budget per decision, after which the current beliefs are ' 'used; 0: none',
         {'float_range': (0.0, 10000.0), 'dynamic_typing': True},
     ),
-    'num_chains': (64, 'parallel chains M', {'int_range': (2, 4096)}),
+    'num_chains': (
+        0,
+        "parallel chains M; 0: the checkpoint's (64 for SSPG, 1 for SAC)",
+        {'int_range': (0, 4096)},
+    ),
 }
 
 
@@ -165,7 +169,8 @@ class PolicyNode(Node):
         expect = self.actor.spec if self.actor is not None else None
         try:
             actor, meta = load_actor(path, expect=expect)
-            actor.set_num_chains(self.budget.num_chains)
+            if self.budget.num_chains:
+                actor.set_num_chains(self.budget.num_chains)
         except CheckpointError as e:
             self.get_logger().error(f'checkpoint refused, keeping the current policy: {e}')
             return str(e)
@@ -241,7 +246,9 @@ class PolicyNode(Node):
         with self.lock:
             self.budget = budget
             if self.actor is not None and 'num_chains' in changes:
-                self.actor.set_num_chains(budget.num_chains)
+                self.actor.set_num_chains(
+                    budget.num_chains or self.actor.cfg.reasoning.num_chains
+                )
                 self.memory_generation += 1
         return SetParametersResult(successful=True)
 

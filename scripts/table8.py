@@ -1,0 +1,90 @@
+r"""
+The paper's Table 8 on one of our checkpoints: evaluation return under deployment-only budgets.
+
+For each budget (adaptive, and max_steps clipped to 1, 4, 8 during evaluation only), runs N
+seeded evaluation episodes with the checkpoint's evaluation memory and reports the mean ± std
+return and the reasoning steps per decision; also writes the histogram of steps per decision
+under the adaptive budget (the paper's Figure 5, right)::
+
+    .venv/bin/python scripts/table8.py --checkpoint checkpoints/inverted_pendulum_sspg \\
+        --env InvertedPendulum-v5 --episodes 20 --out docs/results/table8_inverted_pendulum
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from sspg_ros.core.checkpoint import load_actor
+from sspg_ros.envs import make_env
+from sspg_ros.evaluate import parse_budget
+import torch
+
+
+def run(checkpoint: Path, task: str, budget: int | None, episodes: int, seed: int):
+    """Return (returns, steps per decision) of seeded evaluation episodes under one budget."""
+    env = make_env(task)
+    actor, _ = load_actor(checkpoint, expect=env.spec)
+    r = actor.cfg.reasoning
+    kw = {} if budget is None else {'max_steps': budget, 'min_steps': min(r.min_steps, budget)}
+    returns, steps = [], []
+    obs = env.reset(seed=seed)
+    for _ in range(episodes):
+        done, ret = False, 0.0
+        while not done:
+            action, info = actor.act(obs, 'eval', **kw)
+            obs, rew, term, trunc = env.step(action)
+            ret, done = ret + rew, term or trunc
+            steps.append(info.steps)
+        returns.append(ret)
+        obs = env.reset()
+    env.close()
+    return np.array(returns), np.array(steps)
+
+
+def main() -> None:
+    """Write <out>.csv and <out>_steps.png; print the table."""
+    matplotlib.use('Agg')
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p.add_argument('--checkpoint', type=Path, required=True)
+    p.add_argument('--env', required=True)
+    p.add_argument('--episodes', type=int, default=20)
+    p.add_argument('--seed', type=int, default=1000)
+    p.add_argument('--budgets', nargs='+', type=parse_budget, default=[None, 1, 4, 8])
+    p.add_argument('--out', type=Path, required=True, help='path prefix of the CSV and PNG')
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    torch.set_flush_denormal(True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    rows = ['budget,episodes,return_mean,return_std,steps_mean,steps_p90,steps_max']
+    adaptive = None
+    print(f'{args.env}, {args.checkpoint}, {args.episodes} episodes per budget')
+    for b in args.budgets:
+        name = 'adaptive' if b is None else f'max_steps {b}'
+        returns, steps = run(args.checkpoint, args.env, b, args.episodes, args.seed)
+        if b is None:
+            adaptive = steps
+        rows.append(
+            f'{name},{args.episodes},{returns.mean():.2f},{returns.std():.2f},'
+            f'{steps.mean():.3f},{np.percentile(steps, 90):.0f},{steps.max()}'
+        )
+        print(f'{name:>12}: return {returns.mean():9.2f} ± {returns.std():7.2f}, steps '
+              f'{steps.mean():.2f} (p90 {np.percentile(steps, 90):.0f}, max {steps.max()})')
+    Path(f'{args.out}.csv').write_text('\n'.join(rows) + '\n')
+    if adaptive is not None:
+        fig, ax = plt.subplots(figsize=(5, 3))
+        top = int(adaptive.max())
+        ax.hist(adaptive, bins=np.arange(0.5, top + 1.5), density=True)
+        ax.set_xlabel('reasoning steps per decision (adaptive)')
+        ax.set_ylabel('fraction of decisions')
+        ax.set_title(args.env)
+        fig.tight_layout()
+        fig.savefig(f'{args.out}_steps.png', dpi=100)
+        plt.close(fig)
+
+
+if __name__ == '__main__':
+    main()
