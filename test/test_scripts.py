@@ -1,0 +1,40 @@
+"""The result scripts run: a headless GIF of an episode (EGL), Table 8 on the shipped checkpoint."""
+
+import os
+from pathlib import Path
+import subprocess
+import sys
+
+from PIL import Image
+
+ROOT = Path(__file__).resolve().parents[1]
+CKPT = ROOT / 'checkpoints' / 'inverted_pendulum_sspg'
+
+
+def _run(args, **env):
+    out = subprocess.run(
+        [sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=600,
+        env={**os.environ, 'OMP_NUM_THREADS': '1', **env},
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    return out.stdout
+
+
+def test_render_episode_writes_a_gif_headless(tmp_path):
+    gif = tmp_path / 'ep.gif'
+    text = _run(['scripts/render_episode.py', '--checkpoint', str(CKPT), '--env',
+                 'InvertedPendulum-v5', '--out', str(gif), '--frames', '3'], MUJOCO_GL='egl')
+    assert 'return' in text
+    im = Image.open(gif)
+    assert im.n_frames == 3 and im.size[0] >= 64
+    frame = im.convert('RGB')
+    assert len(set(frame.getdata())) > 10  # a rendered scene, not a blank image
+
+
+def test_table8_writes_its_rows(tmp_path):
+    _run(['scripts/table8.py', '--checkpoint', str(CKPT), '--env', 'InvertedPendulum-v5',
+          '--episodes', '1', '--budgets', 'adaptive', '1', '--out', str(tmp_path / 't8')])
+    rows = (tmp_path / 't8.csv').read_text().splitlines()
+    assert rows[0].startswith('budget,') and rows[1].startswith('adaptive,1,')
+    assert rows[2].startswith('max_steps 1,1,') and rows[2].endswith(',1.000,1,1')
+    assert (tmp_path / 't8_steps.png').stat().st_size > 1000
