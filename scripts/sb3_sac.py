@@ -1,0 +1,79 @@
+r"""
+Stable-Baselines3 SAC with its defaults: the reference users would pick, on our evaluation scheme.
+
+Evaluates every ``--eval-every`` env steps with ``--eval-episodes`` deterministic episodes (SB3's
+``evaluate_policy``) and writes ``OUT/metrics.csv`` with the columns ``env_steps, eval_return,
+eval_return_std, wall_s`` (the columns ``scripts/compare_table.py`` reads), stopping at
+``--stop-at-return``. Needs ``requirements-results.txt``::
+
+    .venv/bin/python scripts/sb3_sac.py --env InvertedPendulum-v5 --seed 0 --steps 30000 \\
+        --stop-at-return 1000 --out runs/sb3/InvertedPendulum-v5_seed0
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+import time
+
+import gymnasium as gym
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.evaluation import evaluate_policy
+import torch
+
+
+class Evaluate(BaseCallback):
+    """Evaluate periodically, append rows, stop at the threshold."""
+
+    def __init__(self, env_id: str, every: int, episodes: int, stop: float | None, out: Path):
+        super().__init__()
+        self.eval_env = gym.make(env_id)
+        self.every, self.episodes, self.stop, self.out = every, episodes, stop, out
+        self.rows: list[dict] = []
+        self.t0 = time.perf_counter()
+        self.eval_s = 0.0
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps % self.every:
+            return True
+        t = time.perf_counter()
+        mean, std = evaluate_policy(
+            self.model, self.eval_env, n_eval_episodes=self.episodes, deterministic=True
+        )
+        self.eval_s += time.perf_counter() - t
+        self.rows.append({
+            'env_steps': self.num_timesteps, 'eval_return': mean, 'eval_return_std': std,
+            'wall_s': round(time.perf_counter() - self.t0 - self.eval_s, 2),
+        })
+        with open(self.out / 'metrics.csv', 'w', newline='') as fh:
+            w = csv.DictWriter(fh, fieldnames=list(self.rows[0]))
+            w.writeheader()
+            w.writerows(self.rows)
+        return self.stop is None or mean < self.stop
+
+
+def main() -> None:
+    """Train and print the last evaluation."""
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p.add_argument('--env', required=True)
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--steps', type=int, default=30000)
+    p.add_argument('--eval-every', type=int, default=1000)
+    p.add_argument('--eval-episodes', type=int, default=5)
+    p.add_argument('--stop-at-return', type=float)
+    p.add_argument('--out', type=Path, required=True)
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    args.out.mkdir(parents=True, exist_ok=True)
+    cb = Evaluate(args.env, args.eval_every, args.eval_episodes, args.stop_at_return, args.out)
+    model = SAC('MlpPolicy', gym.make(args.env), seed=args.seed, device='cpu', verbose=0)
+    model.learn(total_timesteps=args.steps, callback=cb)
+    last = cb.rows[-1] if cb.rows else {}
+    print(f'sb3 sac {args.env} seed {args.seed}: env_steps={last.get("env_steps")} '
+          f'eval={last.get("eval_return")} out={args.out}')
+
+
+if __name__ == '__main__':
+    main()
