@@ -1,4 +1,4 @@
-"""The result scripts run: a headless GIF of an episode (EGL), and Table 8 on the shipped policy."""
+"""The result scripts run: a headless GIF of an episode (EGL), Table 8 on the shipped policy."""
 
 import os
 from pathlib import Path
