@@ -53,6 +53,7 @@ class Progress:
     transitions: int = 0
     budget: int = 0  # critic updates earned and not yet run
     files: int = 0
+    pending: int = 0  # eligible transitions not yet worth an update round (update_every > 1)
 
 
 class BagLearner:
@@ -116,9 +117,19 @@ class BagLearner:
 
     # ----- ingest -----
 
-    def ingest(self, path: Path, topic: str | None = None, fallback: EnvSpec | None = None) -> int:
+    def ingest(
+        self,
+        path: Path,
+        topic: str | None = None,
+        fallback: EnvSpec | None = None,
+        earn_from: int = 0,
+    ) -> int:
         """
         Add one finished .mcap file's transitions to the replay; return how many.
+
+        Transitions earn updates as env steps do in the CLI: ``train.updates_per_step`` every
+        ``train.update_every`` of them, counted from the ``earn_from``-th transition ingested
+        (continuous mode: ``learning_starts``; one-shot training on a finished bag: 0).
 
         Raises BagError (nothing added) for an unreadable file, a missing or mistyped transition
         topic, or a file from another task than this learner's.
@@ -141,11 +152,14 @@ class BagLearner:
                 t.observation, t.action, t.reward, t.next_observation, t.terminated, t.truncated
             )
         self._merge(before)
-        n = len(rows)
+        n, pr, t = len(rows), self.progress, self.cfg.train
         self.ingested[key] = n
-        self.progress.transitions += n
-        self.progress.files += 1
-        self.progress.budget += n * self.cfg.train.updates_per_step // self.cfg.train.update_every
+        # the CLI updates from env step learning_starts on (inclusive)
+        pr.pending += max(0, pr.transitions + n - max(pr.transitions, earn_from - 1))
+        pr.transitions += n
+        pr.files += 1
+        rounds, pr.pending = divmod(pr.pending, t.update_every)
+        pr.budget += rounds * t.updates_per_step
         return n
 
     def _spec_for(self, bag: BagFile, fallback: EnvSpec | None) -> EnvSpec:
@@ -178,7 +192,7 @@ class BagLearner:
         m.files += 1
         for k in (
             'transitions', 'missing', 'repeated', 'undecodable', 'non_finite', 'wrong_size',
-            'corrupt_chunks',
+            'corrupt_chunks', 'restarts',
         ):
             setattr(m, k, getattr(m, k) + getattr(s, k))
         m.notes.extend(s.notes)
@@ -239,11 +253,14 @@ class BagLearner:
         return dst
 
 
-def closed_files(paths: list[str | Path]) -> tuple[list[Path], list[Path]]:
-    """Split the .mcap files of bags/dirs into (finished, still being written)."""
-    done, open_ = [], []
+def closed_files(paths: list[str | Path]) -> tuple[list[Path], list[Path], list[Path]]:
+    """Split the .mcap files of bags/dirs into (finished, still being written, missing paths)."""
+    done, open_, missing = [], [], []
     for p in paths:
         p = Path(p)
+        if not p.exists():
+            missing.append(p)
+            continue
         if p.is_dir():
             files = sorted(
                 p.rglob('*.mcap'), key=lambda f: (str(f.parent), rosbag2.split_index(f), f.name)
@@ -252,4 +269,4 @@ def closed_files(paths: list[str | Path]) -> tuple[list[Path], list[Path]]:
             files = [p]
         for f in files:
             (done if rosbag2.is_closed(f) else open_).append(f)
-    return done, open_
+    return done, open_, missing

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import math
 import os
 from pathlib import Path
+import threading
 import time
 from typing import Sequence
 
@@ -94,24 +95,28 @@ class DecisionStats:
         self.rejected = 0
         self.stale = 0
         self.total = 0
+        self._lock = threading.Lock()  # the control thread adds while diagnostics read
 
     def add(self, latency_s: float, steps: int) -> None:
         """Record one published action."""
-        self.latency.append(latency_s)
-        self.stamps.append(time.perf_counter())
-        self.steps[steps] += 1
-        self.total += 1
+        with self._lock:
+            self.latency.append(latency_s)
+            self.stamps.append(time.perf_counter())
+            self.steps[steps] += 1
+            self.total += 1
 
     def summary(self) -> dict[str, object]:
         """Rate over the last second, latency p50/p99 (ms), steps histogram, counts."""
         now = time.perf_counter()
-        rate = sum(1 for t in self.stamps if now - t <= 1.0)
-        lat = np.asarray(self.latency) * 1e3 if self.latency else np.zeros(1)
+        with self._lock:
+            stamps, latency, steps = list(self.stamps), list(self.latency), dict(self.steps)
+        rate = sum(1 for t in stamps if now - t <= 1.0)
+        lat = np.asarray(latency) * 1e3 if latency else np.zeros(1)
         return {
             'rate_hz': rate,
             'latency_p50_ms': f'{np.percentile(lat, 50):.3f}',
             'latency_p99_ms': f'{np.percentile(lat, 99):.3f}',
-            'steps_histogram': dict(sorted(self.steps.items())),
+            'steps_histogram': dict(sorted(steps.items())),
             'actions': self.total,
             'rejected_observations': self.rejected,
             'stale_observations': self.stale,

@@ -120,6 +120,7 @@ class ReadSummary:
     non_finite: int = 0
     wrong_size: int = 0
     corrupt_chunks: int = 0
+    restarts: int = 0  # the indices started again at step 0 (a restarted simulator)
     notes: list[str] = field(default_factory=list)
 
     def skipped(self) -> int:
@@ -132,7 +133,8 @@ class ReadSummary:
             f'{self.files} file(s), {self.transitions} transitions; skipped {self.skipped()} '
             f'(repeated {self.repeated}, undecodable {self.undecodable}, non-finite '
             f'{self.non_finite}, wrong size {self.wrong_size}); missing by step index '
-            f'{self.missing}; {self.corrupt_chunks} corrupt chunk(s) skipped'
+            f'{self.missing}; {self.corrupt_chunks} corrupt chunk(s) skipped; '
+            f'{self.restarts} simulator restart(s)'
         )
 
 
@@ -248,11 +250,16 @@ def iter_file(
                         continue
                     if prev:
                         ep, st, _ = prev[0]
-                        if (t.episode, t.step) <= (ep, st):
+                        back = (t.episode, t.step) <= (ep, st)
+                        if back and (t.step or (t.episode, t.step) == (ep, st)):
                             summary.repeated += 1
                             continue
-                        # a new episode starts at step 0; records before it were lost
-                        summary.missing += t.step - st - 1 if t.episode == ep else t.step
+                        if back:  # step 0 of an earlier episode index: the simulator restarted
+                            summary.restarts += 1
+                        elif t.episode == ep:
+                            summary.missing += t.step - st - 1
+                        else:  # a new episode starts at step 0; records before it were lost
+                            summary.missing += t.step
                     else:
                         summary.missing += t.step
                     prev[:] = [(t.episode, t.step, t.terminated or t.truncated)]

@@ -13,6 +13,7 @@ import argparse
 from dataclasses import dataclass
 import os
 from pathlib import Path
+import struct
 import sys
 
 from mcap.exceptions import McapError
@@ -50,7 +51,7 @@ def recover_file(path: Path) -> Recovered:
                 rec = next(it)
             except StopIteration:
                 break
-            except (McapError, EOFError, ValueError, OSError, MemoryError) as e:
+            except (McapError, EOFError, ValueError, OSError, MemoryError, struct.error) as e:
                 reason = f'{type(e).__name__}: {e}'
                 break
             if isinstance(rec, Chunk):
@@ -68,7 +69,7 @@ def recover_file(path: Path) -> Recovered:
                 records.append(rec)
             good_end = fh.tell()
     if header is None:
-        raise BagFormatError(f'{path}: no MCAP header; nothing to recover')
+        raise BagFormatError(f'{path}: no complete MCAP header; nothing to recover')
     tmp = path.with_name(path.name + '.recovering')
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
@@ -146,9 +147,20 @@ def recover(path: str | Path) -> list[Recovered]:
     """Recover every unfinished file of a bag directory (or one file) and rebuild metadata."""
     path = Path(path)
     files = rosbag2.bag_files(path)
-    done = [recover_file(f) for f in files if not rosbag2.is_closed(f)]
+    done, kept = [], []
+    for f in files:
+        if rosbag2.is_closed(f):
+            kept.append(f)
+            continue
+        try:
+            done.append(recover_file(f))
+            kept.append(f)
+        except BagFormatError as e:  # cut before its header was complete: nothing to keep
+            size = f.stat().st_size
+            os.replace(f, f.with_name(f.name + '.damaged'))
+            done.append(Recovered(f, 0, size, str(e)))
     if path.is_dir():
-        rosbag2.write_metadata_yaml(path, describe_files(path, files))
+        rosbag2.write_metadata_yaml(path, describe_files(path, kept))
     return done
 
 

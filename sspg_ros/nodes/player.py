@@ -4,20 +4,23 @@ player: republish a bag's topics in time order (``ros2 bag play`` where rosbag2 
 ``ros2 run sspg_ros player --ros-args -p bag:=bags/run1 -p topics:="['/observation']"``.
 Messages go out as the recorded CDR bytes, on the recorded topic names, with each topic's recorded
 reliability and durability, spaced by their log times divided by ``rate`` (0: as fast as
-possible). With ``wait_for_subscribers`` each topic waits for a subscriber before the first
-message, so a live policy_node misses nothing. The node exits when the bag is played out.
+possible). Before playing it waits (up to ``wait_for_subscribers`` seconds) for a subscriber on
+each topic named in ``topics``, so a live policy_node misses nothing. The node exits when the bag
+is played out.
 """
 
 from __future__ import annotations
 
 import time
 
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 import rclpy
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sspg_ros.bag import rosbag2
+from sspg_ros.bag.rosbag2 import BagFormatError
 from sspg_ros.nodes.recorder import message_class
 from sspg_ros.ros.common import descriptor, run_node
 import yaml
@@ -52,9 +55,9 @@ class Player(Node):
         self.rate = p('rate', 1.0, descriptor(
             'playback speed factor (0: as fast as possible)', read_only=True,
             float_range=(0.0, 1000.0))).value
-        self.wait = p('wait_for_subscribers', True, descriptor(
-            'wait for a subscriber on each topic before its first message',
-            read_only=True)).value
+        self.wait = p('wait_for_subscribers', 10.0, descriptor(
+            'before playing, wait up to this long for a subscriber on each topic named in '
+            "'topics' (0: do not wait)", read_only=True, float_range=(0.0, 3600.0))).value
         if not bag:
             raise ValueError('parameter bag is empty: name a bag directory or .mcap file')
         self.files = rosbag2.bag_files(bag)
@@ -63,30 +66,54 @@ class Player(Node):
         self.sent = 0
         self.timer = self.create_timer(0.05, self.start)
 
-    def _publisher(self, channel, schema):
-        pub = self.pubs.get(channel.topic)
-        if pub is None:
-            pub = self.create_publisher(
-                message_class(schema.name), channel.topic, _qos(channel.metadata)
-            )
-            self.pubs[channel.topic] = pub
-            if self.wait:
-                while rclpy.ok() and pub.get_subscription_count() == 0:
-                    time.sleep(0.01)
-        return pub
+    def _make_publishers(self) -> None:
+        """Create a publisher per played channel, then wait for the named topics' readers."""
+        for f in self.files:
+            with open(f, 'rb') as fh:
+                summary = make_reader(fh).get_summary()
+            if summary is None:
+                raise ValueError(f'{f}: no MCAP summary (run sspg_bag_recover on the bag)')
+            for ch in summary.channels.values():
+                if ch.topic in self.pubs or (self.topics and ch.topic not in self.topics):
+                    continue
+                schema = summary.schemas.get(ch.schema_id)
+                if schema is None:
+                    continue
+                self.pubs[ch.topic] = self.create_publisher(
+                    message_class(schema.name), ch.topic, _qos(ch.metadata)
+                )
+        deadline = time.monotonic() + self.wait
+        for topic in sorted(self.topics):
+            pub = self.pubs.get(topic)
+            if pub is None:
+                self.get_logger().warn(f'topic {topic} is not in the bag')
+                continue
+            while rclpy.ok() and not pub.get_subscription_count():
+                if time.monotonic() > deadline:
+                    self.get_logger().warn(f'no subscriber on {topic}; playing anyway')
+                    break
+                time.sleep(0.01)
 
     def start(self) -> None:
         """Play the whole bag (once), then shut down."""
         self.timer.cancel()
+        try:
+            self._play()
+        except (ValueError, OSError, McapError) as e:
+            self.get_logger().error(f'playback stopped: {e}')
+        rclpy.try_shutdown()
+
+    def _play(self) -> None:
+        self._make_publishers()
         t0_log = t0_wall = None
         for f in self.files:
             with open(f, 'rb') as fh:
                 for schema, channel, msg in make_reader(fh).iter_messages(
                     topics=sorted(self.topics) or None
                 ):
-                    if schema is None or not rclpy.ok():
+                    pub = self.pubs.get(channel.topic)
+                    if pub is None or not rclpy.ok():
                         continue
-                    pub = self._publisher(channel, schema)
                     if self.rate > 0:
                         if t0_log is None:
                             t0_log, t0_wall = msg.log_time, time.monotonic()
@@ -99,12 +126,15 @@ class Player(Node):
         for pub in self.pubs.values():
             pub.wait_for_all_acked(Duration(seconds=10))
         self.get_logger().info(f'played {self.sent} messages from {len(self.files)} file(s)')
-        rclpy.try_shutdown()
 
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run sspg_ros player``."""
-    return run_node(Player, args)
+    try:
+        return run_node(Player, args)
+    except (ValueError, BagFormatError) as e:
+        print(f'player: error: {e}')
+        return 2
 
 
 if __name__ == '__main__':

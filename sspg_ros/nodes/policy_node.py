@@ -121,6 +121,7 @@ class PolicyNode(Node):
         self.memory_generation = 0
         self.last_tag: tuple[int, int] | None = None
         self.lock = threading.Lock()
+        self.load_requests = self.loaded_request = 0  # the newest load request wins
         self.warn = Throttle(self)
         qos = QoSOverridingOptions.with_default_policies()
         admin = MutuallyExclusiveCallbackGroup()
@@ -166,6 +167,9 @@ class PolicyNode(Node):
 
     def load(self, path: str) -> str | None:
         """Load and validate a checkpoint, swap it in on success; return an error or None."""
+        with self.lock:
+            self.load_requests += 1
+            request = self.load_requests
         expect = self.actor.spec if self.actor is not None else None
         try:
             actor, meta = load_actor(path, expect=expect)
@@ -175,6 +179,10 @@ class PolicyNode(Node):
             self.get_logger().error(f'checkpoint refused, keeping the current policy: {e}')
             return str(e)
         with self.lock:
+            if request < self.loaded_request:  # a newer request finished first: keep it
+                self.get_logger().info(f'{path}: superseded by a newer checkpoint, not swapped in')
+                return None
+            self.loaded_request = request
             self.actor, self.meta, self.path = actor, meta, path
             self.memory_generation += 1
         spec = actor.spec

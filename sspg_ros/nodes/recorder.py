@@ -105,13 +105,13 @@ class Recorder(Node):
         types = dict(self.get_topic_names_and_types())
         for name in missing:
             known = KNOWN.get(name.rsplit('/', 1)[-1])
-            if name in types:
+            pubs = self.get_publishers_info_by_topic(name) if name in types else []
+            if pubs:  # match what the publishers offer (a topic seen only by its readers waits)
                 type_name = types[name][0]
                 if len(types[name]) > 1:
                     self.get_logger().warn(
                         f'topic {name} has several types {types[name]}; recording {type_name}'
                     )
-                pubs = self.get_publishers_info_by_topic(name)
                 reliable = all(
                     i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in pubs
                 )

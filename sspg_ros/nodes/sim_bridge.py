@@ -140,14 +140,6 @@ class SimBridge(Node):
         group = MutuallyExclusiveCallbackGroup()
         # one lock serialises the action thread (below) with the timers and the reset service
         self.lock = threading.Lock()
-        self.actions = FastSubscription(
-            self,
-            Float64MultiArray,
-            'action',
-            CONTROL_QOS,
-            self.on_action,
-            qos_overriding_options=qos,
-        )
         self.create_service(Trigger, '~/reset', self.on_reset, callback_group=group)
         self.latest: list[float] | None = None
         self.waiting_since: float | None = None
@@ -162,6 +154,15 @@ class SimBridge(Node):
         else:
             self.create_timer(self.period, self.realtime_tick, callback_group=group)
         self.create_timer(1.0, self.publish_diagnostics, callback_group=group)
+        # the action thread starts last, once every attribute it touches exists
+        self.actions = FastSubscription(
+            self,
+            Float64MultiArray,
+            'action',
+            CONTROL_QOS,
+            self.on_action,
+            qos_overriding_options=qos,
+        )
         self.get_logger().info(
             f'{env_id}: obs {spec.obs_dim}, action {spec.action_dim}, {self.mode}, seed {seed}, '
             f'control period {self.period * 1e3:.1f} ms'

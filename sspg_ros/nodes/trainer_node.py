@@ -85,11 +85,12 @@ class TrainerNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         if not self.bags and not self.watch:
             self.get_logger().warn('neither bags nor watch_dir is set: nothing to train on')
-        self.scan()
-        if self.bags and not self.watch and self.updates:
-            self.learner.progress.budget = max(
-                0, self.updates - (self.learner.agent.num_updates if self.learner.agent else 0)
+        self.earn_from = 0
+        if self.watch:  # online: updates start after learning_starts transitions, as in the CLI
+            self.earn_from = (
+                cfg.train.learning_starts if self.learning_starts < 0 else self.learning_starts
             )
+        self.scan()
         self.create_timer(1.0, self.scan)
         self.create_timer(0.002, self.train)
         self.create_timer(1.0, self.publish_diagnostics)
@@ -100,10 +101,14 @@ class TrainerNode(Node):
         """Ingest every finished file not yet seen; wait for files still being written."""
         sources = self.bags + ([self.watch] if self.watch else [])
         try:
-            done, still_open = closed_files(sources)
+            done, still_open, missing = closed_files(sources)
         except OSError as e:
             self.get_logger().error(f'cannot list {sources}: {e}', throttle_duration_sec=10.0)
             return
+        for p in missing:
+            if str(p) not in self.refused:
+                self.refused[str(p)] = 'no such file or directory'
+                self.get_logger().error(f'bag {p}: no such file or directory')
         for f in still_open:
             key = str(f)
             if key not in self.waiting:
@@ -117,7 +122,7 @@ class TrainerNode(Node):
                 continue
             self.waiting.discard(str(f))
             try:
-                n = self.learner.ingest(f, self.topic, self.fallback)
+                n = self.learner.ingest(f, self.topic, self.fallback, self.earn_from)
             except (BagError, ValueError, OSError) as e:
                 self.refused[key] = str(e)
                 self.get_logger().error(f'bag file refused: {e}')
@@ -141,8 +146,17 @@ class TrainerNode(Node):
             return
         if one_shot and self.waiting:
             return  # listed files are still being written
+        if one_shot and self.updates:  # the total wins over what the transitions earned
+            self.learner.progress.budget = max(0, self.updates - self.learner.agent.num_updates)
         starts = 0 if one_shot else self.learning_starts
         if not self.learner.ready(None if starts < 0 else starts):
+            if one_shot:
+                n = len(self.learner.replay or [])
+                self.get_logger().error(
+                    f'the bags hold {n} usable transitions, fewer than one batch '
+                    f'({self.learner.cfg.agent.batch_size}): nothing to train on'
+                )
+                self.finish()
             return
         try:
             ran = self.learner.update(self.slice)

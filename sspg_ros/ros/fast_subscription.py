@@ -51,20 +51,28 @@ class FastSubscription:
         with sub.handle, guard.handle, self.context.handle:
             wait_set = _rclpy.WaitSet(1, 1, 0, 0, 0, 0, self.context.handle)
             while not self.stopping and self.context.ok():
-                wait_set.clear_entities()
-                wait_set.add_subscription(sub.handle)
-                wait_set.add_guard_condition(guard.handle)
-                wait_set.wait(200_000_000)  # ns; the guard wakes it at once on close()
-                if sub.handle.pointer not in wait_set.get_ready_entities('subscription'):
-                    continue
-                while not self.stopping:
-                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
-                    if taken is None:
+                try:
+                    self._once(wait_set)
+                except Exception as e:  # noqa: B902 - nothing may end the control path silently
+                    if self.stopping or not self.context.ok():
                         break
-                    try:
-                        self.handler(taken[0])
-                    except Exception as e:  # noqa: B902 - a bad message must not end the loop
-                        self.log.error(f'{sub.topic_name}: handler failed: {e!r}')
+                    self.log.error(
+                        f'{sub.topic_name}: {e!r}', throttle_duration_sec=1.0
+                    )
+
+    def _once(self, wait_set: Any) -> None:
+        sub = self.sub
+        wait_set.clear_entities()
+        wait_set.add_subscription(sub.handle)
+        wait_set.add_guard_condition(self.guard.handle)
+        wait_set.wait(200_000_000)  # ns; the guard wakes it at once on close()
+        if sub.handle.pointer not in wait_set.get_ready_entities('subscription'):
+            return
+        while not self.stopping:
+            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            if taken is None:
+                return
+            self.handler(taken[0])
 
     def count_publishers(self) -> int:
         """Return the number of matched publishers."""
