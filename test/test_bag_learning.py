@@ -189,3 +189,15 @@ def test_evaluate_writes_its_report(tmp_path):
                  '--budgets', 'adaptive', '2', '--max-episodes', '2']) == 0
     assert 'without critics' in (out / 'p' / 'report.md').read_text()
     assert main(['--bag', str(tmp_path / 'missing'), '--checkpoint', str(policy)]) == 2
+
+
+def test_a_restarted_simulator_starts_a_new_stream_and_repeats_are_skipped(tmp_path):
+    _, data = _random_transitions(BANDIT, 10)
+    first = [t.__class__(t.observation, t.action, t.reward, t.next_observation, False, False,
+                         0, i) for i, t in enumerate(data)]
+    again = first[:5]  # the simulator restarted: episode 0, step 0 again
+    dup = [first[7]]
+    write_foreign_bag(tmp_path / 'r.mcap', first + dup + again)
+    got, summary, _ = read_transitions([tmp_path / 'r.mcap'])
+    assert len(got) == 15 and summary.restarts == 1 and summary.repeated == 1
+    assert summary.missing == 0
