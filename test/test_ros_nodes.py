@@ -43,6 +43,7 @@ def test_install_layout_is_what_ros2_run_uses(install, monkeypatch):
         assert path.is_file() and os.access(path, os.X_OK), path
     share = install / 'share' / 'sspg_ros'
     assert (share / 'launch' / 'closed_loop.launch.py').is_file()
+    assert (share / 'launch' / 'online_learning.launch.py').is_file()
     assert (share / 'config' / 'policy_node.yaml').is_file()
     assert (shipped_checkpoint(install) / 'meta.json').is_file()
     marker = install / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'sspg_ros'
