@@ -17,6 +17,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 import rclpy
 from rclpy.duration import Duration
+from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sspg_ros.bag import rosbag2
@@ -133,7 +134,7 @@ def main(args: list[str] | None = None) -> int:
     try:
         return run_node(Player, args)
     except (ValueError, BagFormatError) as e:
-        print(f'player: error: {e}')
+        get_logger('player').error(str(e))
         return 2
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import rclpy
 from rclpy.duration import Duration
+from rclpy.logging import get_logger
 from rclpy.node import Node
 from sspg_ros.bag.reader import BagError
 from sspg_ros.bag_learning import BagLearner, closed_files
@@ -223,7 +224,7 @@ def main(args: list[str] | None = None) -> int:
     try:
         return run_node(TrainerNode, args)
     except (ConfigError, CheckpointError, UnknownTaskError, EnvError) as e:
-        print(f'trainer_node: error: {e}')
+        get_logger('trainer_node').error(str(e))
         return 2
 
 
