@@ -213,9 +213,12 @@ class SimBridge(Node):
         if out.episode_return is not None:
             self.return_pub.publish(Float64(data=out.episode_return))
             self.length_pub.publish(Int32(data=out.episode_length))
+            # at most one line a second: short episodes (an untrained policy) would otherwise cost
+            # loop rate; every return is on episode_return and in the final 'done' line
             self.get_logger().info(
                 f'episode {t.episode}: return {out.episode_return:.3f}, '
-                f'length {out.episode_length}'
+                f'length {out.episode_length}',
+                throttle_duration_sec=1.0,
             )
 
     @_locked
