@@ -93,7 +93,7 @@ def test_training_on_a_bag_improves_the_policy_and_resumes_exactly(tmp_path):
                          again.agent.critic.state_dict().values()):
         assert np.array_equal(a.numpy(), b.numpy()), k
     after, _, _ = evaluate(learner.agent, eval_env, 50)
-    # reward is -distance to the nearest goal (seeded: about -0.45 before, -0.28 after)
+    # reward is -distance to the nearest goal (seeded: -0.48 before, -0.28 after)
     assert after > before + 0.1, (before, after)
     assert (tmp_path / 'run' / 'policies').is_dir()
 
