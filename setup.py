@@ -15,6 +15,8 @@ setup(
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
         ('share/' + package_name + '/checkpoints/inverted_pendulum_sspg',
          glob('checkpoints/inverted_pendulum_sspg/*')),
+        ('share/' + package_name + '/checkpoints/hopper_sspg_lite',
+         glob('checkpoints/hopper_sspg_lite/*')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
