@@ -76,7 +76,7 @@ def main() -> None:
     rows.append(('SAC actor', lambda o: sac_actor.act(o, 'eval')[0], str(sac_dir), 0))
     for b in (None, 1, 4, 8):
         actor, _ = load_actor(sspg)
-        kw = {} if b is None else {'max_steps': b, 'min_steps': min(2, b)}
+        kw = {} if b is None else {'max_steps': b}
         name = 'SSPG adaptive' if b is None else f'SSPG max_steps {b}'
         rows.append((name, lambda o, a=actor, k=kw: a.act(o, 'eval', **k)[0], str(sspg), b or 0))
     out = []

@@ -28,8 +28,7 @@ def run(checkpoint: Path, task: str, budget: int | None, episodes: int, seed: in
     """Return (returns, steps per decision) of seeded evaluation episodes under one budget."""
     env = make_env(task)
     actor, _ = load_actor(checkpoint, expect=env.spec)
-    r = actor.cfg.reasoning
-    kw = {} if budget is None else {'max_steps': budget, 'min_steps': min(r.min_steps, budget)}
+    kw = {} if budget is None else {'max_steps': budget}  # the cap wins over min_steps
     returns, steps = [], []
     obs = env.reset(seed=seed)
     for _ in range(episodes):

@@ -72,10 +72,7 @@ def discounted_returns(ep: Episode, gamma: float) -> np.ndarray:
 def replay_budget(checkpoint: Path, eps: list[Episode], max_steps: int | None, spec):
     """Act on every logged observation under one budget; return (steps, actions) per episode."""
     actor, _ = load_actor(checkpoint, expect=spec)
-    r = actor.cfg.reasoning
-    kw = {} if max_steps is None else {
-        'max_steps': max_steps, 'min_steps': min(r.min_steps, max_steps)
-    }
+    kw = {} if max_steps is None else {'max_steps': max_steps}  # the cap wins over min_steps
     steps, actions = [], []
     for ep in eps:
         s, a = [], []

@@ -149,8 +149,7 @@ class TrainerNode(Node):
             return  # listed files are still being written
         if one_shot and self.updates:  # the total wins over what the transitions earned
             self.learner.progress.budget = max(0, self.updates - self.learner.agent.num_updates)
-        starts = 0 if one_shot else self.learning_starts
-        if not self.learner.ready(None if starts < 0 else starts):
+        if not self.learner.ready(0 if one_shot else self.earn_from):
             if one_shot:
                 n = len(self.learner.replay or [])
                 self.get_logger().error(
