@@ -45,11 +45,20 @@ def test_stuck_chains_are_not_mixed():
     assert psrf(x, mode='exact') > 1.1
 
 
-@pytest.mark.parametrize('shape', [(64, 2, 1), (64, 5, 3), (16, 9, 6)])
+@pytest.mark.parametrize('shape', [(64, 2, 1), (32, 4, 2), (64, 5, 3), (16, 9, 6)])
 def test_code_literal_matches_reference(shape):
     rng = np.random.default_rng(sum(shape))
     scales = np.exp(rng.normal(size=shape[-1]))
     x = rng.normal(size=shape) * scales + 0.3 * rng.normal(size=(shape[0], 1, shape[2]))
+    assert psrf(x) == pytest.approx(reference_psrf(x), rel=1e-9)
+
+
+def test_rank_deficient_within_chain_spread_takes_the_pseudo_inverse():
+    # d = 3 with one action dimension a copy of another: W is singular, the closed form for
+    # d <= 3 must step aside for the pseudo-inverse (spec §5.1 step 4).
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(64, 4, 3)) + 0.5 * rng.normal(size=(64, 1, 3))
+    x[..., 2] = x[..., 0]
     assert psrf(x) == pytest.approx(reference_psrf(x), rel=1e-9)
 
 

@@ -77,9 +77,9 @@ def test_memory_is_final_beliefs_and_only_exploration_updates_steps():
     agent = _agent()
     obs = np.ones(11)
     before_eval = agent.actor.memory['eval'].clone()
-    n_hat = agent.actor.steps.mean
-    agent.actor.act(obs, 'explore')
-    assert agent.actor.steps.mean != n_hat
+    n_hat, rho = agent.actor.steps.mean, agent.actor.steps.decay
+    _, info = agent.actor.act(obs, 'explore')
+    assert agent.actor.steps.mean == pytest.approx(rho * n_hat + (1 - rho) * info.steps)
     n_hat = agent.actor.steps.mean
     action, info = agent.actor.act(obs, 'eval')
     assert agent.actor.steps.mean == n_hat

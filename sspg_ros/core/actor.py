@@ -43,14 +43,15 @@ class Actor:
         r = cfg.reasoning
         self.num_chains = r.num_chains
         self.gen = generator
-        self.rng = np.random.default_rng(cfg.train.seed + 7)  # picks the executed chain
+        # Draws the chains' ε and picks the executed chain; checkpointed as 'actor_rng'.
+        self.rng = np.random.default_rng(cfg.train.seed + 7)
         self.steps = StepsEstimator(
             r.initial_steps if r.fixed_steps is None else r.fixed_steps, r.steps_decay
         )
         self.reasoner = Reasoner(
             policy,
             r.num_chains,
-            generator,
+            self.rng,
             r.psrf_mode,
             max(r.max_steps, r.eval_max_steps or 0, r.fixed_steps or 0),
         )
@@ -61,6 +62,7 @@ class Actor:
             for mode in ('explore', 'eval')
         }
         self._obs = torch.zeros(spec.obs_dim)
+        self._obs_np = self._obs.numpy()
 
     def reset_memory(self, mode: Mode | None = None) -> None:
         """Re-draw a memory (both if mode is None) uniformly in [−c, c]^d (a node's ~/reset)."""
@@ -75,7 +77,10 @@ class Actor:
         r = self.cfg.reasoning
         self.cfg = self.cfg.replace('reasoning', num_chains=num_chains)
         self.num_chains = num_chains
-        self.reasoner = Reasoner(self.policy, num_chains, self.gen, r.psrf_mode, r.max_steps)
+        self.reasoner = Reasoner(
+            self.policy, num_chains, self.rng, r.psrf_mode,
+            max(r.max_steps, r.eval_max_steps or 0, r.fixed_steps or 0),
+        )
         self.reset_memory()
 
     def act(
@@ -98,7 +103,7 @@ class Actor:
         r = self.cfg.reasoning
         if max_steps is None:
             max_steps = r.eval_max_steps if (mode == 'eval' and r.eval_max_steps) else r.max_steps
-        self._obs.copy_(torch.from_numpy(np.asarray(obs, dtype=np.float32)))
+        self._obs_np[:] = obs
         with torch.no_grad():
             res = self.reasoner.run(
                 self._obs,
@@ -111,25 +116,25 @@ class Actor:
                 backtrack=r.search == 'backtrack',
                 deadline=deadline,
             )
-            self.memory[mode] = res.final.clone()
+            self.memory[mode].copy_(res.final)
             if mode == 'explore' and r.fixed_steps is None:
                 self.steps.update(res.steps)
             action = self._read_out(res.beliefs, res.final, mode)
-        return action.numpy().astype(np.float64), ActInfo(res.steps, res.psrf, res.stop)
+        return action, ActInfo(res.steps, res.psrf, res.stop)
 
-    def _read_out(self, beliefs: Tensor, final: Tensor, mode: Mode) -> Tensor:
+    def _read_out(self, beliefs: Tensor, final: Tensor, mode: Mode) -> np.ndarray:
         """
-        Pick the executed action: a random chain's final belief, or an evaluation read-out.
+        Pick the executed action (float64, env units): a random chain's final belief or a read-out.
 
         Spec §4.3, §4.6.
         """
         j = int(self.rng.integers(self.num_chains))
         how = self.cfg.reasoning.eval_action if mode == 'eval' else 'sample'
         if how == 'sample':
-            return final[j].clone()
+            return final.numpy()[j].astype(np.float64)
         if how == 'mean':
             mu, _ = self.policy(self.policy.inputs(self._obs, final[j]))
-            return torch.tanh(mu) * self.policy.action_scale
+            return (torch.tanh(mu) * self.policy.action_scale).numpy().astype(np.float64)
         if self.critic is None:
             raise ValueError(
                 "reasoning.eval_action='argmax_q' needs the critic; load the full checkpoint"
@@ -139,7 +144,7 @@ class Actor:
         v = penalised_value(
             self.critic(self._obs.expand(cand.shape[0], -1), cand), self.cfg.agent.target_penalty
         )
-        return cand[int(torch.argmax(v))].clone()
+        return cand[int(torch.argmax(v))].numpy().astype(np.float64)
 
     def random_action(self, rng: np.random.Generator) -> np.ndarray:
         """Uniform action in the bounds (warm-up, spec §4.5); the agent's state is untouched."""

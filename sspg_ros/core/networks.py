@@ -103,14 +103,16 @@ class MLPEnsemble(nn.Module):
             )
         return self._views
 
-    def infer(self, x: Tensor, first: Tensor | None = None) -> Tensor:
+    def infer(
+        self, x: Tensor, first: Tensor | None = None, out: Tensor | None = None
+    ) -> Tensor:
         """
         Evaluate a single-member network on [B, in] without autograd: the acting fast path.
 
         Same arithmetic as ``forward`` with LayerNorm's affine part fused. With ``first`` (the
         first layer's pre-activation of the leading input columns, plus its bias), ``x`` holds
         only the remaining columns: the acting loop computes the observation's share once per
-        decision.
+        decision. ``out`` receives the result (a preallocated buffer).
         """
         ws, bs, gs, betas = self.views()
         if first is None:
@@ -125,7 +127,7 @@ class MLPEnsemble(nn.Module):
         else:
             for i in range(1, len(ws) - 1):
                 h = torch.addmm(bs[i], h, ws[i]).relu_()
-        return torch.addmm(bs[-1], h, ws[-1])
+        return torch.addmm(bs[-1], h, ws[-1], out=out)
 
     def params(
         self, detached: bool = False

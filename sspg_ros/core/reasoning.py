@@ -78,15 +78,96 @@ def psrf_steps_first(x: np.ndarray, mode: str = 'symmetrised') -> float:
     x = x.astype(np.float64)
     means = _sum(x, 0)
     means *= 1.0 / n                                    # chain means x̄_m, [M, d]
-    dev = (x - means).reshape(-1, d)
-    w = dev.T @ dev
-    w *= 1.0 / (m * (n - 1))                            # within-chain W
-    dm = means - _sum(means, 0) * (1.0 / m)
-    b = dm.T @ dm
-    b *= 1.0 / (m - 1)                                  # between-chain B̃ = B/n
-    lam = _lambda_max(w, b, mode)
+    x -= means
+    dev = x.reshape(-1, d)
+    w = dev.T @ dev                                     # M(n−1) · within-chain W
+    means -= _sum(means, 0) * (1.0 / m)
+    b = means.T @ means                                 # (M−1) · between-chain B̃ = B/n
+    ws, bs = 1.0 / (m * (n - 1)), 1.0 / (m - 1)
+    lam = _lambda_max_small(w.tolist(), b.tolist(), ws, bs) if mode == 'symmetrised' else None
+    if lam is None:  # exact mode, d > 3, or a W the closed form cannot vouch for
+        w *= ws
+        b *= bs
+        lam = _lambda_max(w, b, mode)
     r2 = (n - 1) / n + lam
     return math.sqrt(r2) if r2 >= 0.0 else math.nan
+
+
+def _lambda_max_small(
+    w: list[list[float]], b: list[list[float]], ws: float, bs: float
+) -> float | None:
+    """
+    Closed-form symmetrised λ_max((C + Cᵀ)/2), C = W⁻¹B̃, for d <= 3 (spec §5.1, steps 4–5).
+
+    ``w``/``b`` are the unscaled sums, W = ws·w and B̃ = bs·b. Used only where W is provably of
+    full rank under TF's pinv cut-off, so W⁺ = W⁻¹ and the result equals ``_lambda_max``'s:
+    λ_min ≥ det W / tr(W)^(d−1) and the cut-off is below c·tr W, so det W > c·(tr W)^d
+    suffices. Returns None otherwise (or for d > 3) and the caller takes the general path.
+    Pure Python on at most nine floats: cheaper than two LAPACK calls at this size.
+    """
+    d = len(w)
+    c = _RCOND * d
+    if d == 1:
+        w00 = w[0][0]
+        return (bs * b[0][0]) / (ws * w00) if w00 > 0.0 else None
+    if d == 2:
+        (w00, w01), (_, w11) = w
+        det = w00 * w11 - w01 * w01
+        tr = w00 + w11
+        if not det > c * tr * tr:
+            return None
+        f = bs / (ws * det)                             # W⁻¹B̃ = f · adj(w) · b
+        (b00, b01), (_, b11) = b
+        c00 = f * (w11 * b00 - w01 * b01)
+        c01 = f * (w11 * b01 - w01 * b11)
+        c10 = f * (w00 * b01 - w01 * b00)
+        c11 = f * (w00 * b11 - w01 * b01)
+        s01 = 0.5 * (c01 + c10)
+        h = 0.5 * (c00 - c11)
+        return 0.5 * (c00 + c11) + math.sqrt(h * h + s01 * s01)
+    if d != 3:
+        return None
+    (w00, w01, w02), (_, w11, w12), (_, _, w22) = w
+    i00, i01, i02 = w11 * w22 - w12 * w12, w02 * w12 - w01 * w22, w01 * w12 - w02 * w11
+    i11, i12, i22 = w00 * w22 - w02 * w02, w01 * w02 - w00 * w12, w00 * w11 - w01 * w01
+    det = w00 * i00 + w01 * i01 + w02 * i02
+    tr = w00 + w11 + w22
+    if not det > c * tr * tr * tr:
+        return None
+    f = bs / (ws * det)
+    (b00, b01, b02), (_, b11, b12), (_, _, b22) = b
+    inv = ((i00, i01, i02), (i01, i11, i12), (i02, i12, i22))
+    bm = ((b00, b01, b02), (b01, b11, b12), (b02, b12, b22))
+    cm = [[f * (r[0] * bm[0][j] + r[1] * bm[1][j] + r[2] * bm[2][j]) for j in range(3)]
+          for r in inv]
+    return _sym3_lambda_max(
+        cm[0][0], cm[1][1], cm[2][2], 0.5 * (cm[0][1] + cm[1][0]),
+        0.5 * (cm[0][2] + cm[2][0]), 0.5 * (cm[1][2] + cm[2][1]))
+
+
+def _sym3_lambda_max(
+    a00: float, a11: float, a22: float, a01: float, a02: float, a12: float
+) -> float:
+    """Largest eigenvalue of a symmetric 3 × 3 matrix: trigonometric form, one Newton step."""
+    q = (a00 + a11 + a22) / 3.0
+    off = a01 * a01 + a02 * a02 + a12 * a12
+    d0, d1, d2 = a00 - q, a11 - q, a22 - q
+    p = math.sqrt((d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * off) / 6.0)
+    if p == 0.0:
+        return q
+    det = (d0 * (d1 * d2 - a12 * a12) - a01 * (a01 * d2 - a12 * a02)
+           + a02 * (a01 * a12 - d1 * a02))
+    r = min(1.0, max(-1.0, det / (2.0 * p * p * p)))
+    lam = q + 2.0 * p * math.cos(math.acos(r) / 3.0)
+    # Newton on det(A − λI) = −(λ³ − t λ² + u λ − v) mends the trigonometric form's loss of digits
+    # near a repeated eigenvalue.
+    t = 3.0 * q
+    u = a00 * a11 + a00 * a22 + a11 * a22 - off
+    v = det + q * (d0 * d1 + d0 * d2 + d1 * d2 - off) + q * q * q  # det A, from A − qI
+    g1 = (3.0 * lam - 2.0 * t) * lam + u
+    if g1 > 1e-12 * p * p:
+        lam -= (((lam - t) * lam + u) * lam - v) / g1
+    return lam
 
 
 class StepsEstimator:
@@ -130,21 +211,28 @@ class Reasoner:
     Runs M chains of the BT-policy from a memory until the PSRF says they mixed (spec §4.2).
 
     Buffers are preallocated; one decision costs k batched forward passes plus the PSRF checks.
+    The network runs in torch; the tanh-Gaussian step on the [M, d] output runs in NumPy on
+    views of the same memory (a NumPy ufunc on 200 floats costs a fraction of a torch op's
+    dispatch), with ε drawn from ``rng``, a seeded NumPy generator.
     """
 
     def __init__(
         self,
         policy: BTPolicy,
         num_chains: int,
-        generator: torch.Generator,
+        rng: np.random.Generator,
         psrf_mode: str = 'symmetrised',
         max_steps: int = 16,
     ) -> None:
-        self.policy, self.m, self.gen = policy, num_chains, generator
+        self.policy, self.m, self.rng = policy, num_chains, rng
         d = policy.action_dim
-        self._unit_scale = bool((policy.action_scale == 1.0).all())
-        self._log_std_mid = torch.full((num_chains, d), _LOG_STD_MID)
-        self.eps = torch.zeros(num_chains, d)
+        scale = policy.action_scale.numpy()
+        self._scale = None if bool((scale == 1.0).all()) else scale.astype(np.float32)
+        self._out = torch.zeros(num_chains, 2 * d)      # network output (μ, raw log σ)
+        out = self._out.numpy()
+        self._mu, self._raw = out[:, :d], out[:, d:]
+        self._std = np.zeros((num_chains, d), dtype=np.float32)
+        self._eps = np.zeros((num_chains, d), dtype=np.float32)
         self.mode = psrf_mode
         self.can_check = num_chains >= 2
         self._alloc(max_steps)
@@ -178,7 +266,7 @@ class Reasoner:
         """
         pol = self.policy
         pol.body.ensure_projected()
-        n_obs, scale, d = pol.obs_dim, pol.action_scale, pol.action_dim
+        n_obs = pol.obs_dim
         limit = fixed_steps if fixed_steps is not None else max_steps
         if limit > self.beliefs.shape[0]:
             self._alloc(limit)
@@ -190,23 +278,30 @@ class Reasoner:
             first, x = None, obs.unsqueeze(0).expand(self.m, -1)
         first_check = max(min_steps, min_check, 2)
         check = self.can_check and fixed_steps is None and limit >= first_check
-        unit, steps, mid = self._unit_scale, self._steps, self._log_std_mid
+        steps, hist, scale = self._steps, self._hist, self._scale
         r, stop, k = math.nan, 'fixed' if fixed_steps is not None else 'max_steps', 0
-        body, eps, gen = pol.body, self.eps, self.gen
+        infer, out, mu, raw = pol.body.infer, self._out, self._mu, self._raw
+        std, eps, normal = self._std, self._eps, self.rng.standard_normal
+        tanh, exp = np.tanh, np.exp
         while k < limit:
-            mu, raw = body.infer(x, first).split(d, dim=1)
-            # log σ = −4 + 6·tanh(r): log_std_from_raw, LOG_MIN = −10, LOG_MAX = 2 (spec §2.3)
-            std = torch.add(mid, raw.tanh_(), alpha=_LOG_STD_HALF_RANGE).exp_()
-            torch.randn(eps.shape, generator=gen, out=eps)
-            b = steps[k]
-            torch.tanh(mu.addcmul_(std, eps), out=b)
-            if not unit:
-                b.mul_(scale)
+            infer(x, first, out=out)
+            # b' = c·tanh(μ + σε), log σ = −4 + 6·tanh(raw): LOG_MIN −10, LOG_MAX 2 (spec §2.3)
+            tanh(raw, out=std)
+            std *= _LOG_STD_HALF_RANGE
+            std += _LOG_STD_MID
+            exp(std, out=std)
+            normal(dtype=np.float32, out=eps)
+            eps *= std
+            eps += mu
+            b = hist[k]
+            tanh(eps, out=b)
+            if scale is not None:
+                b *= scale
             if first is not None:
-                x = b
+                x = steps[k]
             k += 1
             if check and k >= first_check:
-                r = psrf_steps_first(self._hist[:k], self.mode)
+                r = psrf_steps_first(hist[:k], self.mode)
                 if r < threshold:
                     stop = 'converged'
                     break

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import numpy as np
@@ -13,6 +14,9 @@ class DMCEnv(Env):
     """Task ``dmc:<domain>-<task>``: discount 0 at the end is a termination, else a truncation."""
 
     def __init__(self, task: str, max_episode_steps: int = 1000, seed: int | None = None) -> None:
+        # Headless by default: without MUJOCO_GL, dm_control tries GLFW and warns that there is no
+        # display. Rendering (the demo's GIF) uses EGL.
+        os.environ.setdefault('MUJOCO_GL', 'egl')
         from dm_control import suite
 
         name = task[4:]
