@@ -17,6 +17,8 @@ setup(
          glob('checkpoints/inverted_pendulum_sspg/*')),
         ('share/' + package_name + '/checkpoints/hopper_sspg_lite',
          glob('checkpoints/hopper_sspg_lite/*')),
+        ('share/' + package_name + '/checkpoints/cartpole_balance_sspg_lite',
+         glob('checkpoints/cartpole_balance_sspg_lite/*')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -3,18 +3,21 @@ Lockstep closed-loop rate over ROS 2 against the same policy and simulator in on
 
 For each budget (max_steps 1, 4 and adaptive), runs the installed ``sim_bridge`` and
 ``policy_node`` as separate processes over Fast DDS on loopback (lockstep, InvertedPendulum-v5, the
-shipped checkpoint), counts ``transition`` records over a window after a warm-up, and measures the
-in-process rate of the same checkpoint, budget and task (``EnvStepper`` + ``Actor.act``) in the
-same run. Target: the ROS loop keeps >= 0.7 of the in-process rate at max_steps 4.
+shipped checkpoint) and reads the rate off sim_bridge's own step counter in its 1 Hz diagnostics
+(nothing else subscribes per step: a Python probe on ``transition`` would take CPU from the loop).
+It measures the in-process rate of the same checkpoint, budget and task (``EnvStepper`` +
+``Actor.act``) in the same run. Target: the ROS loop keeps >= 0.7 of the in-process rate at
+max_steps 4.
 
-With ``--soak S`` it then runs the loop at full rate for S seconds (max_steps 4) and reports the
-memory growth of both processes, the policy's latency p99 and the records lost (gaps in the step
-indices of ``transition`` and steps the bridge took that never arrived).
+With ``--soak S`` it then runs the loop at full rate for S seconds (max_steps 4) with a probe on
+``transition``, and reports the memory growth of both processes, the policy's latency p99 and the
+records lost (gaps in the step indices of ``transition`` and steps the bridge took that never
+arrived).
 
 Run::
 
-.venv/bin/python bench/ros_loop.py                # rates, 10 s windows .venv/bin/python
-bench/ros_loop.py --soak 60      # plus the 60-second soak
+    .venv/bin/python bench/ros_loop.py                # rates, 10 s windows
+    .venv/bin/python bench/ros_loop.py --soak 60      # plus the 60-second soak
 
 Figures only; nothing asserts on time. Other CPU load distorts them: run on an idle machine.
 """
@@ -68,27 +71,33 @@ class Loop:
     """sim_bridge + policy_node on a fresh domain, observed by a probe."""
 
     def __init__(
-        self, install: Path, max_steps: int, log_dir: Path, checkpoint: str = ''
+        self, install: Path, max_steps: int, log_dir: Path, checkpoint: str = '',
+        observe: bool = True, spin_ms: float = 0.0, sim_spin_ms: float = 0.0,
     ) -> None:
         self.domain = next_domain()
         self.probe = Probe(self.domain)
+        # With observe=False nothing subscribes per step: the probe's executor wakes for every
+        # transition and costs ~0.5 ms of CPU per step on 2 cores, which the loop then lacks.
         self.records = self.probe.subscribe(
             Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000)
-        )
+        ) if observe else []
         self.diags = self.probe.subscribe(
             DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=100)
         )
         self.policy = Process(
             install,
             'policy_node',
-            {'max_steps': max_steps, **({'checkpoint': checkpoint} if checkpoint else {})},
+            {
+                'max_steps': max_steps, 'spin_ms': spin_ms,
+                **({'checkpoint': checkpoint} if checkpoint else {}),
+            },
             self.domain,
             log_dir,
         )
         self.sim = Process(
             install,
             'sim_bridge',
-            {'env': TASK, 'action_timeout_ms': 60000.0},
+            {'env': TASK, 'action_timeout_ms': 60000.0, 'spin_ms': sim_spin_ms},
             self.domain,
             log_dir,
         )
@@ -100,6 +109,27 @@ class Loop:
         deadline = t0 + seconds
         self.probe.wait_for(lambda: time.perf_counter() >= deadline, seconds + 30, 'the window')
         return (len(self.records) - n0) / (time.perf_counter() - t0)
+
+    def unobserved_rate(self, warmup: int, seconds: float) -> float:
+        """Steps per second from sim_bridge's 1 Hz diagnostics (its step counter and stamp)."""
+        def sample() -> tuple[float, int] | None:
+            for arr in self.diags[::-1]:
+                for s in arr.status:
+                    if s.name.startswith('sim_bridge'):
+                        steps = {kv.key: kv.value for kv in s.values}.get('steps')
+                        stamp = arr.header.stamp.sec + 1e-9 * arr.header.stamp.nanosec
+                        return stamp, int(steps or 0)
+            return None
+
+        self.probe.wait_for(
+            lambda: (sample() or (0, 0))[1] >= warmup, 180, f'{warmup} steps in diagnostics'
+        )
+        t0, n0 = sample()  # type: ignore[misc]
+        self.probe.wait_for(
+            lambda: sample()[0] >= t0 + seconds, seconds + 30, 'the window'  # type: ignore[index]
+        )
+        t1, n1 = sample()  # type: ignore[misc]
+        return (n1 - n0) / (t1 - t0)
 
     def diag(self, name: str, key: str) -> str | None:
         """Latest diagnostics value of one node."""
@@ -131,6 +161,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--seconds', type=float, default=10.0)
     p.add_argument('--soak', type=float, default=0.0)
+    p.add_argument('--spin-ms', type=float, default=0.0, help="policy_node's spin_ms")
+    p.add_argument('--sim-spin-ms', type=float, default=0.0, help="sim_bridge's spin_ms")
     args = p.parse_args()
     torch.set_num_threads(1)
     base = Path(tempfile.mkdtemp(prefix='sspg_bench_'))
@@ -140,9 +172,10 @@ def main() -> None:
     print(f'{TASK}, lockstep, shipped checkpoint, {args.seconds:.0f} s windows')
     print(f'{"budget":>10} {"ROS steps/s":>12} {"in-process":>11} {"ratio":>6}')
     for max_steps in (1, 4, 0):
-        loop = Loop(install, max_steps, base)
+        loop = Loop(install, max_steps, base, observe=False, spin_ms=args.spin_ms,
+                    sim_spin_ms=args.sim_spin_ms)
         try:
-            ros = loop.rate(100, args.seconds)
+            ros = loop.unobserved_rate(1000, args.seconds)
         finally:
             loop.close()
         local = in_process_rate(ckpt, max_steps, args.seconds)
@@ -159,7 +192,7 @@ def main() -> None:
     print('target: ratio >= 0.7 at max_steps 4')
     soak = None
     if args.soak > 0:
-        loop = Loop(install, 4, base)
+        loop = Loop(install, 4, base, spin_ms=args.spin_ms)
         try:
             loop.rate(100, 1.0)
             rss0 = (rss_kib(loop.sim.proc.pid), rss_kib(loop.policy.proc.pid))

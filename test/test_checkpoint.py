@@ -108,3 +108,19 @@ def test_resume_with_other_settings_is_refused(tmp_path):
     other = _cfg(steps=40).replace('agent', init_alpha=0.5)
     with pytest.raises(CheckpointError, match='agent.init_alpha'):
         Trainer(other, tmp_path, resume=True, log=lambda s: None)
+
+
+def test_shipped_dm_control_checkpoint_balances_the_cartpole():
+    # the dm_control path end to end: a shipped policy, loaded as the node loads it, on the real
+    # suite task (one seeded episode of 1000 steps; the training run's threshold was 900)
+    from pathlib import Path
+
+    from sspg_ros.envs import make_env
+    from sspg_ros.envs.stepper import EnvStepper, run_episodes
+
+    ckpt = Path(__file__).resolve().parents[1] / 'checkpoints' / 'cartpole_balance_sspg_lite'
+    actor, meta = load_actor(ckpt, expect=EnvSpec('dmc:cartpole-balance', 5, (-1.0,), (1.0,)))
+    returns, _ = run_episodes(
+        EnvStepper(make_env('dmc:cartpole-balance'), seed=11), lambda o: actor.act(o, 'eval')[0], 1
+    )
+    assert returns[0] > 900, returns

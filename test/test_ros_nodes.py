@@ -55,7 +55,11 @@ def test_closed_loop_matches_in_process_evaluation(install, domain, probe, procs
     returns = probe.subscribe(Float64, 'episode_return', rclpy.qos.QoSProfile(depth=100))
     stats = probe.subscribe(Float64MultiArray, '/policy_node/reasoning', STATS_QOS)
     probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
-    procs.append(Process(install, 'policy_node', {'max_steps': 4}, domain, tmp_path))
+    # spin_ms: both control threads busy-poll between messages (the fast path must not change
+    # what is computed)
+    procs.append(
+        Process(install, 'policy_node', {'max_steps': 4, 'spin_ms': 2.0}, domain, tmp_path)
+    )
     probe.wait_for(
         lambda: probe.node.count_publishers('/policy_node/reasoning') > 0,
         120,
@@ -71,6 +75,7 @@ def test_closed_loop_matches_in_process_evaluation(install, domain, probe, procs
             'seed': 3,
             'action_timeout_ms': 600000.0,
             'wait_for_subscribers': 1,
+            'spin_ms': 2.0,
         },
         domain,
         tmp_path,

@@ -101,6 +101,12 @@ class PolicyNode(Node):
         threads = self._declare(
             'torch_threads', 1, 'torch intra-op threads', read_only=True, int_range=(1, 64)
         )
+        spin_ms = self._declare(
+            'spin_ms', 0.0,
+            'busy-poll the observation topic for this long after each action before blocking '
+            '(keeps the core warm; costs one busy core while observations keep coming)',
+            read_only=True, float_range=(0.0, 1000.0), dynamic_typing=True,
+        )
         values = {
             name: self._declare(name, default, text, **kw)
             for name, (default, text, kw) in BUDGET_PARAMS.items()
@@ -139,6 +145,7 @@ class PolicyNode(Node):
             'observation',
             CONTROL_QOS,
             self.on_observation,
+            spin_s=float(spin_ms) * 1e-3,
             qos_overriding_options=qos,
         )
         self.create_subscription(

@@ -112,6 +112,17 @@ class SimBridge(Node):
                 int_range=(0, 1000),
             ),
         ).value
+        spin_ms = p(
+            'spin_ms',
+            0.0,
+            descriptor(
+                'busy-poll the action topic for this long after each action before blocking '
+                '(keeps the core warm; costs one busy core while actions keep coming)',
+                read_only=True,
+                float_range=(0.0, 1000.0),
+                dynamic_typing=True,
+            ),
+        ).value
         if self.mode not in ('lockstep', 'realtime'):
             raise ValueError(f"parameter mode={self.mode!r}: expected 'lockstep' or 'realtime'")
         self.sim = EnvStepper(make_env(env_id, limit), seed)
@@ -161,6 +172,7 @@ class SimBridge(Node):
             'action',
             CONTROL_QOS,
             self.on_action,
+            spin_s=float(spin_ms) * 1e-3,
             qos_overriding_options=qos,
         )
         self.get_logger().info(

@@ -14,6 +14,7 @@ timers) stays on the normal executor. The wait set is the one rclpy's executor i
 from __future__ import annotations
 
 import threading
+import time
 from typing import Any, Callable
 
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -30,6 +31,7 @@ class FastSubscription:
         topic: str,
         qos: Any,
         handler: Callable[[Any], None],
+        spin_s: float = 0.0,
         **kwargs: Any,
     ) -> None:
         self.helper = Node(
@@ -42,6 +44,7 @@ class FastSubscription:
         self.sub = self.helper.create_subscription(msg_type, topic, lambda _: None, qos, **kwargs)
         self.guard = self.helper.create_guard_condition(lambda: None)
         self.handler, self.log = handler, node.get_logger()
+        self.spin_s = spin_s
         self.stopping = False
         self.thread = threading.Thread(target=self._run, name=f'{topic} reader', daemon=True)
         self.thread.start()
@@ -62,6 +65,8 @@ class FastSubscription:
 
     def _once(self, wait_set: Any) -> None:
         sub = self.sub
+        if self.spin_s > 0.0 and self._spin():
+            return
         wait_set.clear_entities()
         wait_set.add_subscription(sub.handle)
         wait_set.add_guard_condition(self.guard.handle)
@@ -73,6 +78,27 @@ class FastSubscription:
             if taken is None:
                 return
             self.handler(taken[0])
+
+    def _spin(self) -> bool:
+        """
+        Poll ``take`` for up to ``spin_s`` after the last message; True if one was handled.
+
+        A thread that blocks between control ticks wakes on a cold core: measured here, a 0.3 ms
+        sleep between decisions makes the next one 1.7x slower. Polling keeps the core (and its
+        caches) warm at the price of one busy core while the loop runs.
+        """
+        sub = self.sub
+        take, raw, msg_type = sub.handle.take_message, sub.raw, sub.msg_type
+        clock = time.perf_counter
+        end = clock() + self.spin_s
+        handled = False
+        while not self.stopping and clock() < end:
+            taken = take(msg_type, raw)
+            if taken is not None:
+                self.handler(taken[0])
+                handled = True
+                end = clock() + self.spin_s
+        return handled
 
     def count_publishers(self) -> int:
         """Return the number of matched publishers."""
