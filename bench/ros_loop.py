@@ -111,7 +111,7 @@ class Loop:
         return (len(self.records) - n0) / (time.perf_counter() - t0)
 
     def unobserved_rate(self, warmup: int, seconds: float) -> float:
-        """Steps per second from sim_bridge's 1 Hz diagnostics (its step counter and stamp)."""
+        """Return steps per second from sim_bridge's 1 Hz diagnostics (step counter, stamp)."""
         def sample() -> tuple[float, int] | None:
             for arr in self.diags[::-1]:
                 for s in arr.status:
