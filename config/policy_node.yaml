@@ -9,3 +9,4 @@
     num_chains: 0           # the checkpoint's: 64 for SSPG, 1 for SAC
     deadline_ms: 0.0        # 0: no deadline
     torch_threads: 1
+    spin_ms: 0.0            # > 0: busy-poll the observation topic between ticks (one busy core)

@@ -7,3 +7,5 @@
     max_episode_steps: 1000
     episodes: 0
     action_timeout_ms: 1000.0
+    wait_for_subscribers: 0 # lockstep: also wait for this many 'transition' subscribers first
+    spin_ms: 0.0            # > 0: busy-poll the action topic between ticks (one busy core)
