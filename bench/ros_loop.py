@@ -89,7 +89,9 @@ class Loop:
             'policy_node',
             {
                 'max_steps': max_steps, 'spin_ms': spin_ms,
-                **({'checkpoint': checkpoint} if checkpoint else {}),
+                'checkpoint': checkpoint or str(
+                    install / 'share' / 'sspg_ros' / 'checkpoints' / 'inverted_pendulum_sspg'
+                ),
             },
             self.domain,
             log_dir,

@@ -1,7 +1,7 @@
 # policy_node parameters (ros2 run sspg_ros policy_node --ros-args --params-file config/policy_node.yaml)
 /**:
   ros__parameters:
-    checkpoint: ''          # empty: share/sspg_ros/checkpoints/inverted_pendulum_sspg
+    checkpoint: ''          # empty: share/sspg_ros/checkpoints/hopper_sspg_lite (Hopper-v5)
     mode: eval
     max_steps: 0            # 0: adaptive up to 16
     min_steps: 2

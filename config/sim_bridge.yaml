@@ -1,7 +1,7 @@
 # sim_bridge parameters (ros2 run sspg_ros sim_bridge --ros-args --params-file config/sim_bridge.yaml)
 /**:
   ros__parameters:
-    env: InvertedPendulum-v5
+    env: Hopper-v5          # policy_node's default checkpoint is for Hopper-v5
     mode: lockstep
     seed: 0
     max_episode_steps: 1000

@@ -8,13 +8,15 @@ from launch_ros.parameter_descriptions import ParameterValue
 
 
 def generate_launch_description():
-    """sim_bridge on env, policy_node with max_steps; parameters from config/*.yaml."""
+    """sim_bridge on env, policy_node with max_steps and checkpoint."""
     env = LaunchConfiguration('env')
     max_steps = LaunchConfiguration('max_steps')
     return LaunchDescription(
         [
-            DeclareLaunchArgument('env', default_value='InvertedPendulum-v5'),
+            DeclareLaunchArgument('env', default_value='Hopper-v5'),
             DeclareLaunchArgument('max_steps', default_value='0'),
+            # empty: the shipped default (Hopper-v5); pass one that matches env
+            DeclareLaunchArgument('checkpoint', default_value=''),
             Node(
                 package='sspg_ros',
                 executable='sim_bridge',
@@ -25,7 +27,10 @@ def generate_launch_description():
                 package='sspg_ros',
                 executable='policy_node',
                 name='policy_node',
-                parameters=[{'max_steps': ParameterValue(max_steps, value_type=int)}],
+                parameters=[{
+                    'max_steps': ParameterValue(max_steps, value_type=int),
+                    'checkpoint': LaunchConfiguration('checkpoint'),
+                }],
             ),
         ]
     )

@@ -18,15 +18,19 @@ from launch_ros.parameter_descriptions import ParameterValue
 
 
 def generate_launch_description():
-    """Declare env, bags, out, split_s; start the four nodes."""
+    """Declare env, bags, out, split_s, checkpoint; start the four nodes."""
     env, bags = LaunchConfiguration('env'), LaunchConfiguration('bags')
-    preset = os.path.join(get_package_share_directory('sspg_ros'), 'config', 'cpu.yaml')
+    share = get_package_share_directory('sspg_ros')
+    preset = os.path.join(share, 'config', 'cpu.yaml')
+    start = os.path.join(share, 'checkpoints', 'inverted_pendulum_sspg')
     return LaunchDescription(
         [
             DeclareLaunchArgument('env', default_value='InvertedPendulum-v5'),
             DeclareLaunchArgument('bags', default_value='bags/online'),
             DeclareLaunchArgument('out', default_value='runs/online'),
             DeclareLaunchArgument('split_s', default_value='30.0'),
+            # the policy that acts until the first announcement: one for env's task
+            DeclareLaunchArgument('checkpoint', default_value=start),
             Node(
                 package='sspg_ros', executable='recorder', name='recorder',
                 parameters=[{
@@ -44,7 +48,7 @@ def generate_launch_description():
             ),
             Node(
                 package='sspg_ros', executable='policy_node', name='policy_node',
-                parameters=[{'mode': 'explore'}],
+                parameters=[{'mode': 'explore', 'checkpoint': LaunchConfiguration('checkpoint')}],
             ),
             Node(
                 package='sspg_ros', executable='sim_bridge', name='sim_bridge',

@@ -6,7 +6,8 @@ Render one evaluation episode of a checkpoint to a GIF, headless (run with ``MUJ
         --out runs/demo/episode.gif
 
 Every ``--every``-th step of the first ``--frames`` × ``--every`` steps is kept; the episode's
-return is printed (the whole episode runs, rendered or not).
+return is printed (the whole episode runs, rendered or not). ``--plot`` also writes a PNG of the
+episode: the reward and the reasoning steps of every decision.
 """
 
 from __future__ import annotations
@@ -30,22 +31,49 @@ def main() -> None:
     p.add_argument('--frames', type=int, default=100)
     p.add_argument('--every', type=int, default=4)
     p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--plot', type=Path, help='PNG of reward and reasoning steps per decision')
     args = p.parse_args()
     torch.set_num_threads(1)
     env = GymEnv(args.env, render_mode='rgb_array')
     actor, _ = load_actor(args.checkpoint, expect=env.spec)
     obs, done, ret, t, frames = env.reset(seed=args.seed), False, 0.0, 0, []
+    rewards, steps = [], []
     while not done:
         if t % args.every == 0 and len(frames) < args.frames:
             frames.append(Image.fromarray(np.ascontiguousarray(env.render())))
-        action, _ = actor.act(obs, 'eval')
+        action, info = actor.act(obs, 'eval')
         obs, r, term, trunc = env.step(action)
         ret, done, t = ret + r, term or trunc, t + 1
+        rewards.append(r)
+        steps.append(info.steps)
     env.close()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     frames[0].save(args.out, save_all=True, append_images=frames[1:], duration=40 * args.every,
                    loop=0)
     print(f'{args.env}: return {ret:.1f} over {t} steps; {len(frames)} frames -> {args.out}')
+    if args.plot:
+        plot(args.plot, args.env, rewards, steps)
+
+
+def plot(path: Path, env: str, rewards: list[float], steps: list[int]) -> None:
+    """Reward per step above reasoning steps per decision."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True)
+    top.plot(rewards, lw=1)
+    top.set_ylabel('reward')
+    top.set_title(f'{env}: one evaluation episode, return {sum(rewards):.1f}')
+    bottom.step(range(len(steps)), steps, where='post', lw=1, color='tab:orange')
+    bottom.set_ylabel('reasoning steps')
+    bottom.set_xlabel('env step')
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    print(f'plot -> {path}')
 
 
 if __name__ == '__main__':

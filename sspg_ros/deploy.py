@@ -19,7 +19,7 @@ from typing import Sequence
 
 import numpy as np
 
-DEFAULT_CHECKPOINT = 'inverted_pendulum_sspg'
+DEFAULT_CHECKPOINT = 'hopper_sspg_lite'  # matches sim_bridge's default env, Hopper-v5
 
 
 class ObservationError(ValueError):

@@ -36,7 +36,10 @@ def _start_loop(install, domain, probe, procs, tmp_path, recorder_params, episod
     live = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
     probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=100))
     returns = probe.subscribe(Float64, 'episode_return', rclpy.qos.QoSProfile(depth=100))
-    procs.append(Process(install, 'policy_node', {'max_steps': 1}, domain, tmp_path))
+    procs.append(Process(
+        install, 'policy_node', {'max_steps': 1, 'checkpoint': str(_checkpoint(install))},
+        domain, tmp_path,
+    ))
     rec = Process(install, 'recorder', recorder_params, domain, tmp_path)
     procs.append(rec)
     probe.wait_for(
@@ -138,7 +141,8 @@ def test_recorded_bag_equals_what_sim_bridge_published(install, domain, probe, p
     actions = probe.subscribe(Float64MultiArray, 'action', rclpy.qos.QoSProfile(depth=5000))
     procs.append(Process(
         install, 'policy_node',
-        {'max_steps': 1, 'qos_overrides./observation.subscription.depth': 10000},
+        {'max_steps': 1, 'qos_overrides./observation.subscription.depth': 10000,
+         'checkpoint': str(_checkpoint(install))},
         domain, tmp_path,
     ))
     probe.wait_for(

@@ -58,7 +58,9 @@ def test_closed_loop_matches_in_process_evaluation(install, domain, probe, procs
     # spin_ms: both control threads busy-poll between messages (the fast path must not change
     # what is computed)
     procs.append(
-        Process(install, 'policy_node', {'max_steps': 4, 'spin_ms': 2.0}, domain, tmp_path)
+        Process(install, 'policy_node', {'max_steps': 4, 'spin_ms': 2.0,
+                                          'checkpoint': str(shipped_checkpoint(install))},
+                domain, tmp_path)
     )
     probe.wait_for(
         lambda: probe.node.count_publishers('/policy_node/reasoning') > 0,
@@ -129,7 +131,8 @@ def test_budget_parameters_reset_and_bad_input(install, domain, probe, procs, tm
     pol = Process(
         install,
         'policy_node',
-        {'max_steps': 4, 'min_steps': 4, 'deadline_ms': -5.0},
+        {'max_steps': 4, 'min_steps': 4, 'deadline_ms': -5.0,
+         'checkpoint': str(shipped_checkpoint(install))},
         domain,
         tmp_path,
     )

@@ -5,10 +5,12 @@ from pathlib import Path
 import subprocess
 import sys
 
+import numpy as np
 from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
 CKPT = ROOT / 'checkpoints' / 'inverted_pendulum_sspg'
+HOPPER = ROOT / 'checkpoints' / 'hopper_sspg_lite'
 
 
 def _run(args, **env):
@@ -21,14 +23,16 @@ def _run(args, **env):
 
 
 def test_render_episode_writes_a_gif_headless(tmp_path):
-    gif = tmp_path / 'ep.gif'
-    text = _run(['scripts/render_episode.py', '--checkpoint', str(CKPT), '--env',
-                 'InvertedPendulum-v5', '--out', str(gif), '--frames', '3'], MUJOCO_GL='egl')
+    # what scripts/demo.sh renders: the default (Hopper-v5) policy, GIF and plot
+    gif, png = tmp_path / 'ep.gif', tmp_path / 'ep.png'
+    text = _run(['scripts/render_episode.py', '--checkpoint', str(HOPPER), '--env', 'Hopper-v5',
+                 '--out', str(gif), '--frames', '3', '--plot', str(png)], MUJOCO_GL='egl')
     assert 'return' in text
     im = Image.open(gif)
     assert im.n_frames == 3 and im.size[0] >= 64
-    frame = im.convert('RGB')
-    assert len(set(frame.getdata())) > 10  # a rendered scene, not a blank image
+    frame = np.asarray(im.convert('RGB')).reshape(-1, 3)
+    assert len(np.unique(frame, axis=0)) > 10  # a rendered scene, not a blank image
+    assert Image.open(png).size[0] > 100
 
 
 def test_table8_writes_its_rows(tmp_path):

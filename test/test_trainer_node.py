@@ -23,6 +23,10 @@ def _preset(install):
     return str(install / 'share' / 'sspg_ros' / 'config' / 'cpu.yaml')
 
 
+def _ip(install) -> str:
+    return str(install / 'share' / 'sspg_ros' / 'checkpoints' / 'inverted_pendulum_sspg')
+
+
 def test_one_shot_training_is_announced_and_loaded(install, domain, probe, procs, tmp_path):
     _, data = _random_transitions(TASK, 600)
     bags = tmp_path / 'bags'
@@ -32,7 +36,7 @@ def test_one_shot_training_is_announced_and_loaded(install, domain, probe, procs
     write_foreign_bag(bags / 'other_task.mcap', bandit, make_env('bandit-3goal-2d').spec.to_dict())
     announced = probe.subscribe(String, 'checkpoint', LATCHED_QOS)
     meta = probe.subscribe(String, '/policy_node/metadata', LATCHED_QOS)
-    procs.append(Process(install, 'policy_node', {}, domain, tmp_path))
+    procs.append(Process(install, 'policy_node', {'checkpoint': _ip(install)}, domain, tmp_path))
     probe.wait_for(lambda: len(meta) >= 1, 120, 'policy_node metadata')
     trainer = Process(
         install, 'trainer_node',
@@ -63,7 +67,9 @@ def test_continuous_mode_closes_the_online_loop(install, domain, probe, procs, t
     meta = probe.subscribe(String, '/policy_node/metadata', LATCHED_QOS)
     live = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
     probe.subscribe(Float64, 'episode_return', rclpy.qos.QoSProfile(depth=100))
-    procs.append(Process(install, 'policy_node', {'max_steps': 2}, domain, tmp_path))
+    procs.append(Process(
+        install, 'policy_node', {'max_steps': 2, 'checkpoint': _ip(install)}, domain, tmp_path
+    ))
     procs.append(Process(
         install, 'recorder',
         {'output': str(bags / 'run'), 'max_bag_duration_s': 1.0, 'chunk_size_kb': 16},
