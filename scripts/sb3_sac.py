@@ -8,6 +8,10 @@ eval_return_std, wall_s`` (the columns ``scripts/compare_table.py`` reads), stop
 
     .venv/bin/python scripts/sb3_sac.py --env InvertedPendulum-v5 --seed 0 --steps 30000 \\
         --stop-at-return 1000 --out runs/sb3/InvertedPendulum-v5_seed0
+
+``--env dmc:<domain>-<task>`` runs a dm_control suite task through the project's own
+``sspg_ros.envs`` adapter (flattened state observations, the suite's 1000-step limit as a
+truncation), wrapped as a Gymnasium env: the same task the SSPG and SAC runs see.
 """
 
 from __future__ import annotations
@@ -18,10 +22,39 @@ from pathlib import Path
 import time
 
 import gymnasium as gym
+import numpy as np
+from sspg_ros.envs import make_env
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 import torch
+
+
+class SuiteEnv(gym.Env):
+    """A task of ``sspg_ros.envs`` (here: dm_control) as a Gymnasium env for SB3."""
+
+    def __init__(self, task: str) -> None:
+        self.env = make_env(task)
+        spec = self.env.spec
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (spec.obs_dim,), np.float64)
+        self.action_space = gym.spaces.Box(
+            np.asarray(spec.action_low, np.float32), np.asarray(spec.action_high, np.float32)
+        )
+
+    def reset(self, *, seed=None, options=None):
+        """Start an episode (a seed re-seeds the task)."""
+        super().reset(seed=seed)
+        return self.env.reset(seed), {}
+
+    def step(self, action):
+        """Step once."""
+        obs, reward, terminated, truncated = self.env.step(np.asarray(action, np.float64))
+        return obs, reward, terminated, truncated, {}
+
+
+def make(env_id: str) -> gym.Env:
+    """Gymnasium id, or ``dmc:<domain>-<task>`` through the project's adapter."""
+    return SuiteEnv(env_id) if env_id.startswith('dmc:') else gym.make(env_id)
 
 
 class Evaluate(BaseCallback):
@@ -29,7 +62,7 @@ class Evaluate(BaseCallback):
 
     def __init__(self, env_id: str, every: int, episodes: int, stop: float | None, out: Path):
         super().__init__()
-        self.eval_env = gym.make(env_id)
+        self.eval_env = make(env_id)
         self.every, self.episodes, self.stop, self.out = every, episodes, stop, out
         self.rows: list[dict] = []
         self.t0 = time.perf_counter()
@@ -68,7 +101,7 @@ def main() -> None:
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
     cb = Evaluate(args.env, args.eval_every, args.eval_episodes, args.stop_at_return, args.out)
-    model = SAC('MlpPolicy', gym.make(args.env), seed=args.seed, device='cpu', verbose=0)
+    model = SAC('MlpPolicy', make(args.env), seed=args.seed, device='cpu', verbose=0)
     model.learn(total_timesteps=args.steps, callback=cb)
     last = cb.rows[-1] if cb.rows else {}
     print(f'sb3 sac {args.env} seed {args.seed}: env_steps={last.get("env_steps")} '
