@@ -4,8 +4,9 @@ Serial Markov chain reasoning when acting: the PSRF, the running mean N̂, and t
 Spec §4, §5.
 
 The statistics run in float64 NumPy on the d × d scale (d = action dimension), which is tiny next
-to the [64, dim s + d] forward passes they gate; running sums make each PSRF check O(M d²)
-(architecture.md budget).
+to the [64, dim s + d] forward passes they gate: each PSRF check is O(n M d²) arithmetic plus, for
+d <= 3, a closed-form eigenvalue in pure Python instead of two LAPACK calls (architecture.md
+budget; ``bench/act_latency.py``).
 """
 
 from __future__ import annotations
