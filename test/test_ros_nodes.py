@@ -57,11 +57,8 @@ def test_closed_loop_matches_in_process_evaluation(install, domain, probe, procs
     probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
     # spin_ms: both control threads busy-poll between messages (the fast path must not change
     # what is computed)
-    procs.append(
-        Process(install, 'policy_node', {'max_steps': 4, 'spin_ms': 2.0,
-                                          'checkpoint': str(shipped_checkpoint(install))},
-                domain, tmp_path)
-    )
+    params = {'max_steps': 4, 'spin_ms': 2.0, 'checkpoint': str(shipped_checkpoint(install))}
+    procs.append(Process(install, 'policy_node', params, domain, tmp_path))
     probe.wait_for(
         lambda: probe.node.count_publishers('/policy_node/reasoning') > 0,
         120,
