@@ -5,7 +5,8 @@ InvertedPendulum-v5, one torch thread. Rows: the simulator alone (zero actions),
 same-sized π(a|s) network, one forward per step; untrained, which does not change its cost), and
 SSPG with the shipped checkpoint under the adaptive budget and max_steps 1, 4 and 8. In one
 process each row times 3000 consecutive steps (episode resets included); over ROS the same policy
-runs in ``policy_node`` against ``sim_bridge`` in lockstep and the time is 1000 / the loop rate.
+runs in ``policy_node`` against ``sim_bridge`` in lockstep and the time is 1000 / the loop rate
+(read off sim_bridge's diagnostics, as in ``ros_loop.py``).
 Figures only; nothing asserts on time.
 
 Run::
@@ -86,9 +87,9 @@ def main() -> None:
         local = time_in_process(act, args.steps)
         ros = None
         if ckpt is not None:
-            loop = Loop(install, max_steps, base, checkpoint=ckpt)
+            loop = Loop(install, max_steps, base, checkpoint=ckpt, observe=False)
             try:
-                ros = 1000.0 / loop.rate(200, args.seconds)
+                ros = 1000.0 / loop.unobserved_rate(1000, args.seconds)
             finally:
                 loop.close()
         out.append({'row': name, 'in_process_s': local, 'ros_s': ros})
