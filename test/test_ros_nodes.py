@@ -46,6 +46,14 @@ def test_install_layout_is_what_ros2_run_uses(install, monkeypatch):
     assert (share / 'launch' / 'online_learning.launch.py').is_file()
     assert (share / 'config' / 'policy_node.yaml').is_file()
     assert (shipped_checkpoint(install) / 'meta.json').is_file()
+    # the two bare commands work together: policy_node's default policy is for sim_bridge's
+    # default task (Hopper-v5); the dm_control policy is installed too
+    from sspg_ros.deploy import default_checkpoint
+
+    default = default_checkpoint()
+    assert default.is_relative_to(share), default
+    assert json.loads((default / 'meta.json').read_text())['spec']['task'] == 'Hopper-v5'
+    assert (share / 'checkpoints' / 'cartpole_balance_sspg_lite' / 'policy.safetensors').is_file()
     marker = install / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'sspg_ros'
     assert marker.is_file()
 
