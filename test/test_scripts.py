@@ -42,3 +42,19 @@ def test_table8_writes_its_rows(tmp_path):
     assert rows[0].startswith('budget,') and rows[1].startswith('adaptive,1,')
     assert rows[2].startswith('max_steps 1,1,') and rows[2].endswith(',1.000,1,1')
     assert (tmp_path / 't8_steps.png').stat().st_size > 1000
+
+
+def test_plot_curves_draws_groups_and_names_an_empty_one(tmp_path):
+    for seed, last in ((0, 900.0), (1, 700.0)):
+        run = tmp_path / f'sspg_seed{seed}'
+        run.mkdir()
+        (run / 'metrics.csv').write_text(f'env_steps,eval_return\n1000,100.0\n2000,{last}\n')
+    png = tmp_path / 'curves.png'
+    _run(['scripts/plot_curves.py', '--group', f'SSPG={tmp_path}/sspg_seed*', '--threshold', '800',
+          '--out', str(png)])
+    assert Image.open(png).size[0] > 100
+    out = subprocess.run(
+        [sys.executable, 'scripts/plot_curves.py', '--group', f'SAC={tmp_path}/sac_seed*',
+         '--out', str(tmp_path / 'x.png')], cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )
+    assert out.returncode != 0 and "group 'SAC'" in out.stderr

@@ -1,0 +1,56 @@
+r"""
+Learning curves of groups of runs (each a ``metrics.csv``) on one plot: every run thin, its group's colour.
+
+    .venv/bin/python scripts/plot_curves.py --title 'dm_control cartpole-balance' \\
+        --group 'SSPG-lite=runs/dmc_cpu/sspg_seed*' --group 'SAC=runs/dmc_cpu/sac_seed*' \\
+        --group 'SB3 SAC=runs/sb3/dmc_cartpole-balance_seed*' --out docs/figures/curves_dmc.png
+
+Reads the columns ``env_steps`` and ``eval_return`` (what ``sspg_ros.train`` and
+``scripts/sb3_sac.py`` write). ``--threshold`` draws the stopping return as a dashed line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402
+from compare_table import load  # noqa: E402
+
+
+def main() -> None:
+    """Plot every group's runs and write the PNG."""
+    p = argparse.ArgumentParser(description=(__doc__ or '').strip().splitlines()[0])
+    p.add_argument('--group', action='append', required=True, help="'NAME=GLOB' of run dirs")
+    p.add_argument('--title', default='')
+    p.add_argument('--threshold', type=float)
+    p.add_argument('--out', type=Path, required=True)
+    args = p.parse_args()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i, spec in enumerate(args.group):
+        name, _, pattern = spec.partition('=')
+        runs = sorted(Path(r) for r in glob.glob(pattern) if (Path(r) / 'metrics.csv').is_file())
+        if not runs:
+            raise SystemExit(f'group {name!r}: no metrics.csv under {pattern!r}')
+        for j, run in enumerate(runs):
+            steps, returns = load(run)
+            ax.plot(steps, returns, color=f'C{i}', lw=1.2, alpha=0.8,
+                    label=f'{name} ({len(runs)} runs)' if j == 0 else None)
+    if args.threshold is not None:
+        ax.axhline(args.threshold, color='grey', ls='--', lw=0.8)
+    ax.set_xlabel('env steps')
+    ax.set_ylabel('mean evaluation return')
+    ax.set_title(args.title)
+    ax.legend(loc='lower right')
+    fig.tight_layout()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=100)
+    print(f'-> {args.out}')
+
+
+if __name__ == '__main__':
+    main()
