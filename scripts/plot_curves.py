@@ -1,5 +1,5 @@
 r"""
-Learning curves of groups of runs (each a ``metrics.csv``) on one plot: every run thin, its group's colour.
+Learning curves of groups of runs (each a ``metrics.csv``) on one plot, a colour per group.
 
     .venv/bin/python scripts/plot_curves.py --title 'dm_control cartpole-balance' \\
         --group 'SSPG-lite=runs/dmc_cpu/sspg_seed*' --group 'SAC=runs/dmc_cpu/sac_seed*' \\
@@ -15,11 +15,11 @@ import argparse
 import glob
 from pathlib import Path
 
+from compare_table import load
 import matplotlib
 
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
-from compare_table import load  # noqa: E402
 
 
 def main() -> None:
