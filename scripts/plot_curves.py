@@ -39,7 +39,8 @@ def main() -> None:
         for j, run in enumerate(runs):
             steps, returns = load(run)
             ax.plot(steps, returns, color=f'C{i}', lw=1.2, alpha=0.8,
-                    label=f'{name} ({len(runs)} runs)' if j == 0 else None)
+                    label=f'{name} ({len(runs)} run{"s" * (len(runs) != 1)})' if j == 0
+                    else None)
     if args.threshold is not None:
         ax.axhline(args.threshold, color='grey', ls='--', lw=0.8)
     ax.set_xlabel('env steps')
