@@ -47,7 +47,7 @@ from sspg_ros.ros.common import (
     status,
     Throttle,
 )
-from sspg_ros.ros.fast_subscription import FastSubscription
+from sspg_ros.ros.fast_subscription import FastSubscription, spin_ms_descriptor_text
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 import torch
@@ -102,9 +102,7 @@ class PolicyNode(Node):
             'torch_threads', 1, 'torch intra-op threads', read_only=True, int_range=(1, 64)
         )
         spin_ms = self._declare(
-            'spin_ms', 0.0,
-            'busy-poll the observation topic for this long after each action before blocking '
-            '(keeps the core warm; costs one busy core while observations keep coming)',
+            'spin_ms', 0.0, spin_ms_descriptor_text('observation'),
             read_only=True, float_range=(0.0, 1000.0), dynamic_typing=True,
         )
         values = {

@@ -42,7 +42,7 @@ from sspg_ros.ros.common import (
     status,
     Throttle,
 )
-from sspg_ros.ros.fast_subscription import FastSubscription
+from sspg_ros.ros.fast_subscription import FastSubscription, spin_ms_descriptor_text
 from std_msgs.msg import Bool, Float64, Float64MultiArray, Int32, String
 from std_srvs.srv import Trigger
 
@@ -116,8 +116,7 @@ class SimBridge(Node):
             'spin_ms',
             0.0,
             descriptor(
-                'busy-poll the action topic for this long after each action before blocking '
-                '(keeps the core warm; costs one busy core while actions keep coming)',
+                spin_ms_descriptor_text('action'),
                 read_only=True,
                 float_range=(0.0, 1000.0),
                 dynamic_typing=True,

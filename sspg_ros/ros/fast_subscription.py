@@ -110,3 +110,11 @@ class FastSubscription:
         self.guard.trigger()
         self.thread.join(timeout=5)
         self.helper.destroy_node()
+
+
+def spin_ms_descriptor_text(topic: str) -> str:
+    """Describe the ``spin_ms`` parameter of a node whose control topic is ``topic``."""
+    return (
+        f'busy-poll {topic!r} for this long after each message before blocking (keeps the core '
+        'warm; costs one busy core while messages keep coming)'
+    )
