@@ -35,6 +35,7 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     env = GymEnv(args.env, render_mode='rgb_array')
+    follow(env)
     actor, _ = load_actor(args.checkpoint, expect=env.spec)
     obs, done, ret, t, frames = env.reset(seed=args.seed), False, 0.0, 0, []
     rewards, steps = [], []
@@ -53,6 +54,20 @@ def main() -> None:
     print(f'{args.env}: return {ret:.1f} over {t} steps; {len(frames)} frames -> {args.out}')
     if args.plot:
         plot(args.plot, args.env, rewards, steps)
+
+
+def follow(env: GymEnv) -> None:
+    """
+    Render through the model's 'track' camera where it has one (Hopper, Walker2d, ...).
+
+    Gymnasium's default free camera stays put, so a hopper that moves leaves the frame.
+    """
+    import mujoco
+
+    sim = env.env.unwrapped
+    cam = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_CAMERA, 'track')
+    if cam >= 0:
+        sim.mujoco_renderer.camera_id = cam
 
 
 def plot(path: Path, env: str, rewards: list[float], steps: list[int]) -> None:

@@ -26,12 +26,16 @@ def test_render_episode_writes_a_gif_headless(tmp_path):
     # what scripts/demo.sh renders: the default (Hopper-v5) policy, GIF and plot
     gif, png = tmp_path / 'ep.gif', tmp_path / 'ep.png'
     text = _run(['scripts/render_episode.py', '--checkpoint', str(HOPPER), '--env', 'Hopper-v5',
-                 '--out', str(gif), '--frames', '3', '--plot', str(png)], MUJOCO_GL='egl')
+                 '--out', str(gif), '--frames', '3', '--every', '150', '--plot', str(png)],
+                MUJOCO_GL='egl')
     assert 'return' in text
     im = Image.open(gif)
     assert im.n_frames == 3 and im.size[0] >= 64
-    frame = np.asarray(im.convert('RGB')).reshape(-1, 3)
+    im.seek(2)  # step 300: the hopper has moved on; the tracking camera keeps it in the frame
+    frame = np.asarray(im.convert('RGB')).reshape(-1, 3).astype(int)
     assert len(np.unique(frame, axis=0)) > 10  # a rendered scene, not a blank image
+    r, g, b = frame.T
+    assert ((r > 100) & (r - b > 50) & (g < r - 20)).sum() > 200  # the hopper's orange body
     assert Image.open(png).size[0] > 100
 
 
