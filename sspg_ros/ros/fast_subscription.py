@@ -65,8 +65,8 @@ class FastSubscription:
 
     def _once(self, wait_set: Any) -> None:
         sub = self.sub
-        if self.spin_s > 0.0 and self._spin():
-            return
+        if self.spin_s > 0.0:
+            self._spin()  # returns spin_s after the last message; then block as usual
         wait_set.clear_entities()
         wait_set.add_subscription(sub.handle)
         wait_set.add_guard_condition(self.guard.handle)
@@ -79,9 +79,9 @@ class FastSubscription:
                 return
             self.handler(taken[0])
 
-    def _spin(self) -> bool:
+    def _spin(self) -> None:
         """
-        Poll ``take`` for up to ``spin_s`` after the last message; True if one was handled.
+        Poll ``take`` and handle what arrives until ``spin_s`` passes without a message.
 
         A thread that blocks between control ticks wakes on a cold core: measured here, a 0.3 ms
         sleep between decisions makes the next one 1.7x slower. Polling keeps the core (and its
@@ -91,14 +91,11 @@ class FastSubscription:
         take, raw, msg_type = sub.handle.take_message, sub.raw, sub.msg_type
         clock = time.perf_counter
         end = clock() + self.spin_s
-        handled = False
         while not self.stopping and clock() < end:
             taken = take(msg_type, raw)
             if taken is not None:
                 self.handler(taken[0])
-                handled = True
                 end = clock() + self.spin_s
-        return handled
 
     def count_publishers(self) -> int:
         """Return the number of matched publishers."""
