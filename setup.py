@@ -37,7 +37,7 @@ setup(
             'player = sspg_ros.nodes.player:main',
             'evaluate = sspg_ros.evaluate:main',
             'sspg_evaluate = sspg_ros.evaluate:main',
-            'sspg_bag_recover = sspg_ros.bag.recover:main',
+            'sspg_bag_recover = sspg_ros.data.bag.recover:main',
         ],
     },
 )

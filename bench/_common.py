@@ -1,6 +1,8 @@
 """Helpers shared by the benchmark scripts (run as ``python bench/<name>.py``)."""
 
 import os
+from pathlib import Path
+import sys
 
 
 def oversubscription_note(threads: int, load: float) -> str | None:
@@ -11,3 +13,10 @@ def oversubscription_note(threads: int, load: float) -> str | None:
                 'oversubscribed OpenMP threads spin and wait for a busy core, figures can be '
                 'several times too slow; compare with --threads 1')
     return None
+
+
+# The process harness lives with the tests (test/harness.py); the benchmarks reuse it.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
+from harness import colcon_install, next_domain, Probe, Process, ros_env  # noqa: E402,I100
+
+__all__ = ['colcon_install', 'next_domain', 'oversubscription_note', 'Probe', 'Process', 'ros_env']

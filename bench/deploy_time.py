@@ -22,13 +22,13 @@ from pathlib import Path
 import tempfile
 import time
 
+from _common import colcon_install
 import numpy as np
 from ros_loop import Loop, TASK
 from sspg_ros.config import load_config, sac_config
 from sspg_ros.core.agent import Agent
 from sspg_ros.core.checkpoint import load_actor, save_checkpoint
 from sspg_ros.envs import make_env
-from sspg_ros.ros.harness import colcon_install
 import torch
 
 

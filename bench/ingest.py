@@ -4,7 +4,7 @@ Ingest throughput: transitions per second from an MCAP bag into the replay buffe
 Writes a bag of N InvertedPendulum-sized transition records (rclpy-serialized, as the recorder
 stores them) with the project's BagWriter, then times, interleaved and repeated, (a) a bare
 iteration over the same file with the ``mcap`` reader (``iter_messages``, no decoding) and (b)
-``BagLearner.ingest``: reading, CRC checks, decoding, validation and ``ReplayBuffer.add``.
+``BagFeed.ingest``: reading, CRC checks, decoding, validation and ``ReplayBuffer.add``.
 Target: (b) >= 0.5 of (a). Figures only; nothing asserts on time.
 
 Run::
@@ -24,12 +24,13 @@ import time
 from mcap.reader import make_reader
 import numpy as np
 from rclpy.serialization import serialize_message
-from sspg_ros import transition
-from sspg_ros.bag.rosbag2 import qos_dict, TopicInfo
-from sspg_ros.bag.writer import BagWriter
-from sspg_ros.bag_learning import BagLearner
 from sspg_ros.config import load_config
 from sspg_ros.core.contracts import EnvSpec
+from sspg_ros.core.learner import Learner
+from sspg_ros.data import transition
+from sspg_ros.data.bag.rosbag2 import qos_dict, TopicInfo
+from sspg_ros.data.bag.writer import BagWriter
+from sspg_ros.data.bag_feed import BagFeed
 from sspg_ros.ros.common import labelled_msg
 
 SPEC = EnvSpec('InvertedPendulum-v5', 4, (-3.0,), (3.0,))
@@ -61,11 +62,12 @@ def bare(f: Path) -> float:
 
 
 def ingest(f: Path, out: Path, n: int) -> float:
-    """Seconds for BagLearner.ingest of the file into a fresh replay buffer."""
+    """Seconds for BagFeed.ingest of the file into a fresh replay buffer (learner built first)."""
     cfg = load_config('config/cpu.yaml').replace('train', replay_size=n)
-    learner = BagLearner(cfg, out, spec=SPEC, log=lambda _: None)
+    feed = BagFeed(cfg, out, log=lambda _: None)
+    feed.learner = Learner(cfg, SPEC)
     t0 = time.perf_counter()
-    got = learner.ingest(f)
+    got = feed.ingest(f)
     dt = time.perf_counter() - t0
     assert got == n, got
     return dt

@@ -119,7 +119,7 @@ def main() -> None:
         node_main(args.node[0], args.node[1], ros_args)
         return
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from sspg_ros.ros.harness import colcon_install, next_domain, ros_env
+    from _common import colcon_install, next_domain, ros_env
 
     base = Path(tempfile.mkdtemp(prefix='sspg_breakdown_'))
     install = colcon_install(base)

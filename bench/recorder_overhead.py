@@ -20,9 +20,9 @@ from pathlib import Path
 import statistics
 import tempfile
 
+from _common import colcon_install, Process
 from ros_loop import Loop
-from sspg_ros.bag.reader import read_transitions
-from sspg_ros.ros.harness import colcon_install, Process
+from sspg_ros.data.bag.reader import read_transitions
 import torch
 
 

@@ -30,12 +30,12 @@ from pathlib import Path
 import tempfile
 import time
 
+from _common import colcon_install, next_domain, Probe, Process
 from diagnostic_msgs.msg import DiagnosticArray
 import rclpy.qos
 from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.envs import make_env
 from sspg_ros.envs.stepper import EnvStepper, run_episodes
-from sspg_ros.ros.harness import colcon_install, next_domain, Probe, Process
 from std_msgs.msg import Float64MultiArray
 import torch
 

@@ -11,13 +11,15 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
+import re
 import typing
 from typing import Any, Literal, Mapping
 
+from sspg_ros.errors import SspgError
 import yaml
 
 
-class ConfigError(ValueError):
+class ConfigError(SspgError, ValueError):
     """A configuration value or combination of values that cannot work."""
 
 
@@ -177,6 +179,11 @@ class TrainConfig:
     """Stop once an evaluation reaches this mean return."""
     torch_threads: int = 0
     """torch intra-op threads; 0 keeps torch's default."""
+    device: str = 'cpu'
+    """
+    Where the learner's networks, optimiser states and batches live: 'cpu', 'cuda', 'cuda:N' or
+    'auto' (CUDA if available). Acting always runs on the CPU; the replay stays in CPU memory.
+    """
 
 
 @dataclass(frozen=True)
@@ -255,6 +262,10 @@ def validate(cfg: Config) -> None:
             f'train.eval_every={t.eval_every}, train.eval_episodes={t.eval_episodes} invalid',
         ),
         (t.max_episode_steps >= 1, f'train.max_episode_steps={t.max_episode_steps} must be >= 1'),
+        (
+            re.fullmatch(r'auto|cpu|cuda(:[0-9]+)?', t.device) is not None,
+            f"train.device={t.device!r}: expected 'auto', 'cpu', 'cuda' or 'cuda:N'",
+        ),
     ]
     for ok, message in checks:
         if not ok:

@@ -18,11 +18,12 @@ import time
 from typing import Sequence
 
 import numpy as np
+from sspg_ros.errors import SspgError
 
 DEFAULT_CHECKPOINT = 'hopper_sspg_lite'  # matches sim_bridge's default env, Hopper-v5
 
 
-class ObservationError(ValueError):
+class ObservationError(SspgError, ValueError):
     """An observation the policy must not act on; the message names the problem and the value."""
 
     def __init__(self, kind: str, message: str) -> None:

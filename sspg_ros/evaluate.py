@@ -21,18 +21,12 @@ from pathlib import Path
 import sys
 
 import numpy as np
-from sspg_ros.bag.reader import BagError, read_transitions
-from sspg_ros.bag.rosbag2 import BagFormatError
-from sspg_ros.bag_learning import spec_from_environment
-from sspg_ros.core.agent import Agent
-from sspg_ros.core.checkpoint import (
-    CheckpointError,
-    load_actor,
-    read_meta,
-    read_tensors,
-    restore_actor,
-)
-from sspg_ros.transition import Transition
+from sspg_ros.core.checkpoint import load_actor, read_meta
+from sspg_ros.core.learner import Learner
+from sspg_ros.data.bag.reader import BagError, read_transitions
+from sspg_ros.data.bag_feed import spec_from_environment
+from sspg_ros.data.transition import Transition
+from sspg_ros.errors import SspgError
 import torch
 
 
@@ -87,18 +81,16 @@ def replay_budget(checkpoint: Path, eps: list[Episode], max_steps: int | None, s
 
 def critic_values(checkpoint: Path, eps: list[Episode]) -> list[np.ndarray] | None:
     """Return the critic ensemble's mean Q(s, a_logged) per step, or None without critics."""
-    meta = read_meta(checkpoint)
-    if 'learner.safetensors' not in meta['files']:
+    if 'learner.safetensors' not in read_meta(checkpoint)['files']:
         return None
-    agent = Agent(meta['_config'], meta['_spec'])
-    restore_actor(agent.actor, checkpoint, meta)
-    agent.load_state(read_tensors(checkpoint, 'learner.safetensors', meta), meta['learner'])
+    critic = Learner.resume(checkpoint, device='cpu', replay=False)[0].agent.critic
+    critic.body.ensure_projected()
     out = []
     with torch.no_grad():
         for ep in eps:
             s = torch.as_tensor(np.stack([t.observation for t in ep.steps]), dtype=torch.float32)
             a = torch.as_tensor(np.stack([t.action for t in ep.steps]), dtype=torch.float32)
-            out.append(agent.critic(s, a).mean(-1).numpy())
+            out.append(critic(s, a).mean(-1).numpy())
     return out
 
 
@@ -250,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         report = evaluate_bags(args.bag, args.checkpoint, args.out, args.budgets,
                                args.max_episodes)
-    except (BagError, BagFormatError, CheckpointError) as e:
+    except SspgError as e:
         print(f'evaluate: error: {e}', file=sys.stderr)
         return 2
     print(f'wrote {report}')

@@ -33,6 +33,8 @@ def build_config(args: argparse.Namespace) -> Config:
         cfg = cfg.replace('agent', algo='sspg')
     if args.stop_at_return is not None:
         cfg = cfg.replace('train', stop_at_return=args.stop_at_return)
+    if args.device is not None:
+        cfg = cfg.replace('train', device=args.device)
     return cfg
 
 
@@ -47,6 +49,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument('--out', type=Path, default=Path('runs/default'), help='run directory')
     p.add_argument(
         '--stop-at-return', type=float, help='stop once an evaluation reaches this mean return'
+    )
+    p.add_argument(
+        '--device',
+        help='learner device: cpu, cuda, cuda:N or auto (train.device; acting stays on the CPU)',
     )
     p.add_argument('--fresh', action='store_true', help='delete OUT first instead of resuming')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
@@ -63,14 +69,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.fresh and args.out.exists():
         shutil.rmtree(args.out)
-    from sspg_ros.core.checkpoint import CheckpointError
-    from sspg_ros.envs import EnvError, UnknownTaskError
+    from sspg_ros.errors import SspgError
     from sspg_ros.training import Trainer
 
     try:
         trainer = Trainer(cfg, args.out)
         rows = trainer.run(progress=not args.no_progress)
-    except (UnknownTaskError, CheckpointError, EnvError, ConfigError) as e:
+    except (SspgError, FloatingPointError) as e:
         print(f'sspg_train: error: {e}', file=sys.stderr)
         return 2
     best = max((float(r['eval_return']) for r in rows), default=math.nan)

@@ -20,15 +20,8 @@ from typing import Any, Callable
 
 import numpy as np
 from sspg_ros.config import Config
-from sspg_ros.core.agent import Agent, as_numpy_metrics
-from sspg_ros.core.checkpoint import (
-    CheckpointError,
-    read_meta,
-    read_tensors,
-    restore_actor,
-    save_checkpoint,
-)
-from sspg_ros.core.replay import ReplayBuffer
+from sspg_ros.core.agent import Agent
+from sspg_ros.core.learner import Learner
 from sspg_ros.envs import Env, make_env
 import torch
 
@@ -78,7 +71,7 @@ def evaluate(agent: Agent, env: Env, episodes: int) -> tuple[float, float, float
 
 
 class Trainer:
-    """Owns the env, agent, replay and logs of one run directory."""
+    """Owns the env and logs of one run directory; the learner (``core.learner``) does the rest."""
 
     def __init__(
         self, cfg: Config, out: str | Path, resume: bool = True, log: Callable[[str], None] = print
@@ -87,62 +80,31 @@ class Trainer:
         t = cfg.train
         if t.torch_threads > 0:
             torch.set_num_threads(t.torch_threads)
-        # Flush denormals to zero: after a few thousand updates, tiny gradients and Adam
-        # moments become denormal floats, which made each update on this CPU ~2.5x slower
-        # (InvertedPendulum, paper settings: 34 vs < 14 updates/s, measured). GPU kernels
-        # flush them by default too.
-        torch.set_flush_denormal(True)
         self.env = make_env(t.env, t.max_episode_steps)
         self.eval_env = make_env(t.env, t.max_episode_steps)
-        self.agent = Agent(cfg, self.env.spec)
-        self.replay = ReplayBuffer(t.replay_size, self.env.spec.obs_dim, self.env.spec.action_dim)
-        self.rng = np.random.default_rng(t.seed + 3)
         self.state = LoopState(next_checkpoint=t.checkpoint_every)
         self.rows: list[dict[str, Any]] = []
         self.out.mkdir(parents=True, exist_ok=True)
         self.ckpt = self.out / 'checkpoint'
-        self.obs = None
         if resume and (self.ckpt / 'meta.json').exists():
-            self._resume()
+            self.learner, meta = Learner.resume(self.ckpt, cfg, may_differ=RESUMABLE_CHANGES)
+            loop = meta['loop']
+            self.state = LoopState(**loop['state'])
+            self.env.set_rng_state(loop['env_rng'])
+            self.eval_env.set_rng_state(loop['eval_env_rng'])
+            self.obs = self.env.reset()
+            done = self.state.env_steps
+            self.rows = [r for r in self._read_rows() if int(r['env_steps']) <= done]
+            self._write_rows()
+            self.log(f'resumed {self.ckpt} at env step {self.state.env_steps}')
         else:
+            self.learner = Learner(cfg, self.env.spec)
             self.obs = self.env.reset(seed=t.seed)
             self.eval_env.reset(seed=t.seed + 100)
+        self.agent, self.replay = self.learner.agent, self.learner.replay
         from torch.utils.tensorboard import SummaryWriter
 
         self.tb = SummaryWriter(str(self.out / 'tb'), purge_step=self.state.env_steps or None)
-        self._last_metrics: dict[str, float] = {}
-
-    # ----- resume -----
-
-    def _resume(self) -> None:
-        meta = read_meta(self.ckpt)
-        stored: Config = meta['_config']
-        if stored.to_dict() != self.cfg.to_dict():
-            diff = [
-                f'{s}.{k}'
-                for s, sec in self.cfg.to_dict().items()
-                for k, v in sec.items()
-                if stored.to_dict()[s][k] != v and not (s == 'train' and k in RESUMABLE_CHANGES)
-            ]
-            if diff:
-                raise CheckpointError(
-                    f'{self.ckpt / "meta.json"}: field "config" differs from this run in '
-                    f'{diff}; use another --out or the same settings'
-                )
-        restore_actor(self.agent.actor, self.ckpt, meta)
-        self.agent.load_state(
-            read_tensors(self.ckpt, 'learner.safetensors', meta), meta['learner']
-        )
-        self.replay.load_tensors(read_tensors(self.ckpt, 'replay.safetensors', meta))
-        loop = meta['loop']
-        self.state = LoopState(**loop['state'])
-        self.rng.bit_generator.state = loop['rng']
-        self.env.set_rng_state(loop['env_rng'])
-        self.eval_env.set_rng_state(loop['eval_env_rng'])
-        self.obs = self.env.reset()
-        self.rows = [r for r in self._read_rows() if int(r['env_steps']) <= self.state.env_steps]
-        self._write_rows()
-        self.log(f'resumed {self.ckpt} at env step {self.state.env_steps}')
 
     def _read_rows(self) -> list[dict[str, Any]]:
         f = self.out / 'metrics.csv'
@@ -161,25 +123,17 @@ class Trainer:
         """Write the resumable checkpoint (call at an episode end, before the next reset)."""
         loop = {
             'state': dataclasses.asdict(self.state),
-            'rng': self.rng.bit_generator.state,
             'env_rng': self.env.rng_state(),
             'eval_env_rng': self.eval_env.rng_state(),
         }
-        return save_checkpoint(
-            self.ckpt,
-            self.agent.actor,
-            {'env_steps': self.state.env_steps, 'loop': loop, 'learner': self.agent.state_meta()},
-            learner=self.agent.state_tensors(),
-            replay=self.replay.state_tensors(),
-        )
+        return self.learner.save(self.ckpt, {'env_steps': self.state.env_steps, 'loop': loop})
 
     # ----- the loop -----
 
     def run(self, progress: bool = True) -> list[dict[str, Any]]:
         """Train until train.total_steps env steps or train.stop_at_return; return the rows."""
-        t, st = self.cfg.train, self.state
-        actor, agent = self.agent.actor, self.agent
-        delay = t.actor_delay or max(1, t.updates_per_step)
+        t, st, learner = self.cfg.train, self.state, self.learner
+        actor = learner.actor
         from tqdm import tqdm
 
         bar = tqdm(
@@ -193,21 +147,18 @@ class Trainer:
         stop = False
         while st.env_steps < t.total_steps and not stop:
             if st.env_steps < t.random_steps:
-                action = actor.random_action(self.rng)
+                # warm-up draws share the batch sampler's generator (as they always have)
+                action = actor.random_action(learner.rng)
             else:
                 action, _ = actor.act(self.obs, 'explore')
             next_obs, reward, term, trunc = self.env.step(action)
-            self.replay.add(self.obs, action, reward, next_obs, term, trunc)
+            # the actor in this process has already counted its decision into N̂
+            learner.add(self.obs, action, reward, next_obs, term, trunc)
+            learner.update()
             self.obs = next_obs
             st.env_steps += 1
             st.episode_return += reward
             st.episode_length += 1
-            if st.env_steps >= t.learning_starts and st.env_steps % t.update_every == 0:
-                for _ in range(t.updates_per_step):
-                    batch = self.replay.sample(self.cfg.agent.batch_size, self.rng)
-                    metrics = agent.update(batch, (agent.num_updates + 1) % delay == 0)
-                if t.updates_per_step:
-                    self._last_metrics.update(as_numpy_metrics(metrics))
             bar.update(1)
             if st.env_steps % t.eval_every == 0:
                 st.wall_s = wall0 + time.perf_counter() - start
@@ -240,7 +191,7 @@ class Trainer:
             if t.eval_episodes
             else (math.nan, math.nan, math.nan)
         )
-        m = self._last_metrics
+        m = self.learner.metrics
         row = {
             'env_steps': st.env_steps,
             'eval_return': ret,

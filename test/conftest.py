@@ -2,8 +2,8 @@
 
 import os
 
+from harness import colcon_install, next_domain, Probe
 import pytest
-from sspg_ros.ros.harness import colcon_install, next_domain, Probe
 import torch
 
 os.environ.setdefault('ROS_PYTHON_CHECK_FIELDS', '1')

@@ -12,11 +12,11 @@ from mcap.reader import make_reader
 from mcap_ros2.writer import Writer as Ros2Writer
 import numpy as np
 import pytest
-from sspg_ros import transition
-from sspg_ros.bag.reader import BagError, read_transitions
-from sspg_ros.bag.rosbag2 import message_definition
-from sspg_ros.bag_learning import BagLearner
 from sspg_ros.config import load_config
+from sspg_ros.data import transition
+from sspg_ros.data.bag.reader import BagError, read_transitions
+from sspg_ros.data.bag.rosbag2 import message_definition
+from sspg_ros.data.bag_feed import BagFeed
 from sspg_ros.envs import make_env
 from sspg_ros.training import evaluate
 
@@ -75,22 +75,23 @@ def test_training_on_a_bag_improves_the_policy_and_resumes_exactly(tmp_path):
     env, data = _random_transitions(BANDIT, 1000)
     bag = write_foreign_bag(tmp_path / 'foreign.mcap', data)
     cfg = _cfg()
-    learner = BagLearner(cfg, tmp_path / 'run')
-    assert learner.ingest(bag, fallback=env.spec) == 1000
-    assert learner.progress.budget == 1000  # UTD 1 x 1000 transitions
+    feed = BagFeed(cfg, tmp_path / 'run')
+    assert feed.ingest(bag, fallback=env.spec) == 1000
+    learner = feed.learner
+    assert learner.schedule.budget == 1000  # UTD 1 x 1000 transitions
     eval_env = make_env(BANDIT)
     eval_env.reset(seed=100)
     before, _, _ = evaluate(learner.agent, eval_env, 50)
     assert learner.update(600) == 600
-    learner.save()
+    feed.save()
     # a restarted trainer resumes: same replay, budget and updates, and skips the file it has
-    again = BagLearner(cfg, tmp_path / 'run')
-    assert len(again.replay) == 1000 and again.agent.num_updates == 600
-    assert again.progress.budget == 400 and again.ingest(bag) == 0
+    again = BagFeed(cfg, tmp_path / 'run')
+    assert len(again.learner.replay) == 1000 and again.learner.num_updates == 600
+    assert again.learner.schedule.budget == 400 and again.ingest(bag) == 0
     learner.update(400)
-    again.update(400)
+    again.learner.update(400)
     for (k, a), b in zip(learner.agent.critic.state_dict().items(),
-                         again.agent.critic.state_dict().values()):
+                         again.learner.agent.critic.state_dict().values()):
         assert np.array_equal(a.numpy(), b.numpy()), k
     after, _, _ = evaluate(learner.agent, eval_env, 50)
     # reward is -distance to the nearest goal (seeded: -0.48 before, -0.28 after)
@@ -145,13 +146,13 @@ def test_bad_bags_are_refused_or_skipped_and_counted(tmp_path):
     assert summary.non_finite == 1 and len(got) == 296
     assert summary.missing == 3 + 1  # the three dropped and the NaN one
     # another task: refused by a learner of this one
-    learner = BagLearner(_cfg(), tmp_path / 'run')
-    assert learner.ingest(good) == 300
+    feed = BagFeed(_cfg(), tmp_path / 'run')
+    assert feed.ingest(good) == 300
     _, bandit = _random_transitions(BANDIT, 50)
     other = write_foreign_bag(tmp_path / 'bandit.mcap', bandit, make_env(BANDIT).spec.to_dict())
     with pytest.raises(BagError, match='different tasks'):
-        learner.ingest(other)
-    assert len(learner.replay) == 300
+        feed.ingest(other)
+    assert len(feed.learner.replay) == 300
 
 
 def test_bag_files_listing(tmp_path):
@@ -168,10 +169,10 @@ def test_evaluate_writes_its_report(tmp_path):
     env, data = _random_transitions('InvertedPendulum-v5', 400)
     bag = write_foreign_bag(tmp_path / 'ip.mcap', data, env.spec.to_dict())
     cfg = load_config('config/cpu.yaml').replace('train', seed=0)
-    learner = BagLearner(cfg, tmp_path / 'run')
-    learner.ingest(bag)
-    learner.update(300)
-    learner.save()
+    feed = BagFeed(cfg, tmp_path / 'run')
+    feed.ingest(bag)
+    feed.learner.update(300)
+    feed.save()
     from sspg_ros.evaluate import main
 
     out = tmp_path / 'report'

@@ -11,6 +11,7 @@ import signal
 import subprocess
 
 from diagnostic_msgs.msg import DiagnosticArray
+from harness import Process
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
@@ -18,9 +19,8 @@ import pytest
 import rclpy.qos
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
-from sspg_ros import transition
-from sspg_ros.bag.reader import BagError, read_transitions
-from sspg_ros.ros.harness import Process
+from sspg_ros.data import transition
+from sspg_ros.data.bag.reader import BagError, read_transitions
 from std_msgs.msg import Float64, Float64MultiArray
 import yaml
 

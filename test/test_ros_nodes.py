@@ -10,18 +10,18 @@ from pathlib import Path
 
 from ament_index_python.packages import get_package_prefix
 from diagnostic_msgs.msg import DiagnosticArray
+from harness import Probe, Process
 import numpy as np
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 import rclpy.qos
 from rosgraph_msgs.msg import Clock
-from sspg_ros import transition
 from sspg_ros.config import Config
 from sspg_ros.core.checkpoint import load_actor
+from sspg_ros.data import transition
 from sspg_ros.envs import make_env
 from sspg_ros.envs.stepper import EnvStepper, run_episodes
 from sspg_ros.ros.common import array_msg, CONTROL_QOS, LATCHED_QOS, STATS_QOS
-from sspg_ros.ros.harness import Probe, Process
 from sspg_ros.training import Trainer
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger

@@ -8,11 +8,11 @@ loop through ROS alone: sim_bridge + policy_node + recorder + trainer_node.
 
 import json
 
+from harness import Process
 import rclpy.qos
 from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.envs import make_env
 from sspg_ros.ros.common import LATCHED_QOS
-from sspg_ros.ros.harness import Process
 from std_msgs.msg import Float64, Float64MultiArray, String
 from test_bag_learning import _random_transitions, write_foreign_bag
 

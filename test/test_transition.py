@@ -4,7 +4,18 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from sspg_ros.transition import decode, encode, FIELDS, parse_tag, tag, Transition, TransitionError
+from sspg_ros.data.transition import (
+    BASE_FIELDS,
+    decision_label,
+    decode,
+    encode,
+    FIELDS,
+    parse_decision,
+    parse_tag,
+    tag,
+    Transition,
+    TransitionError,
+)
 
 
 def _dims(dims):
@@ -21,10 +32,11 @@ def test_round_trip_is_exact():
         False,
         7,
         41,
+        5,
     )
     dims, data = encode(t)
     assert [d[0] for d in dims] == list(FIELDS)
-    assert [d[1] for d in dims] == [3, 2, 1, 3, 1, 1, 1, 1]
+    assert [d[1] for d in dims] == [3, 2, 1, 3, 1, 1, 1, 1, 1]
     assert dims[0][2] == len(data) and dims[-1][2] == 1
     back = decode(_dims(dims), data)
     assert np.array_equal(back.observation, t.observation)
@@ -37,7 +49,25 @@ def test_round_trip_is_exact():
         7,
         41,
     )
+    assert back.reasoning_steps == 5
     assert parse_tag(tag(3, 12)) == (3, 12) and parse_tag('') is None and parse_tag('exsy') is None
+
+
+def test_records_of_older_bags_decode_without_reasoning_steps():
+    t = Transition(np.zeros(2), np.ones(1), 1.0, np.zeros(2), False, True, 2, 9)
+    dims, data = encode(t)
+    assert [d[0] for d in dims] == list(BASE_FIELDS)
+    back = decode(_dims(dims), data)
+    assert back.reasoning_steps is None and back.truncated and back.step == 9
+
+
+def test_an_action_label_carries_an_exploration_decisions_step_count():
+    assert decision_label(tag(3, 12), 7) == 'e3s12/k7'
+    assert parse_decision('e3s12/k7') == ((3, 12), 7)
+    assert parse_tag('e3s12/k7') == (3, 12)
+    assert decision_label(tag(3, 12), 0) == 'e3s12'  # evaluation decision: N̂ untouched
+    assert parse_decision('e3s12') == ((3, 12), 0)
+    assert parse_decision('e3s12/kx') == ((3, 12), 0) and parse_decision('') == (None, 0)
 
 
 def test_bad_records_are_refused_by_field():

@@ -70,6 +70,22 @@ class Actor:
             u = torch.rand(self.num_chains, self.spec.action_dim, generator=self.gen)
             self.memory[m] = (u * 2 - 1) * self.policy.action_scale
 
+    def take_weights(self, other: 'Actor') -> bool:
+        """
+        Take another actor's policy weights in place; keep the memories, N̂ and generators.
+
+        A policy node's hot-swap: acting goes on from the same memories (spec §4.1). Returns
+        False, changing nothing, when the two networks differ in shape or kind.
+        """
+        mine, theirs = self.policy.state_dict(), other.policy.state_dict()
+        if self.policy.belief_input != other.policy.belief_input or mine.keys() != theirs.keys():
+            return False
+        if any(mine[k].shape != theirs[k].shape for k in mine):
+            return False
+        self.policy.load_state_dict(theirs)  # copies in place: the acting loop's views stay valid
+        self.policy.body.stale = other.policy.body.stale
+        return True
+
     def set_num_chains(self, num_chains: int) -> None:
         """Change M (a deployment knob): new reasoning buffers, both memories re-drawn."""
         if num_chains == self.num_chains:
@@ -117,10 +133,11 @@ class Actor:
                 deadline=deadline,
             )
             self.memory[mode].copy_(res.final)
-            if mode == 'explore' and r.fixed_steps is None:
+            counted = mode == 'explore' and r.fixed_steps is None
+            if counted:
                 self.steps.update(res.steps)
             action = self._read_out(res.beliefs, res.final, mode)
-        return action, ActInfo(res.steps, res.psrf, res.stop)
+        return action, ActInfo(res.steps, res.psrf, res.stop, counted)
 
     def _read_out(self, beliefs: Tensor, final: Tensor, mode: Mode) -> np.ndarray:
         """
@@ -141,9 +158,9 @@ class Actor:
             )
         cand = beliefs.reshape(-1, beliefs.shape[-1])
         self.critic.body.ensure_projected()
-        v = penalised_value(
-            self.critic(self._obs.expand(cand.shape[0], -1), cand), self.cfg.agent.target_penalty
-        )
+        dev = self.critic.body.weight[0].device  # the learner's device (acting is on the CPU)
+        obs = self._obs.to(dev).expand(cand.shape[0], -1)
+        v = penalised_value(self.critic(obs, cand.to(dev)), self.cfg.agent.target_penalty)
         return cand[int(torch.argmax(v))].numpy().astype(np.float64)
 
     def random_action(self, rng: np.random.Generator) -> np.ndarray:

@@ -70,7 +70,7 @@ def rollout(
     for i in range(length):
         inp = policy.inputs(s, b.detach() if detach_inputs else b)
         mu, log_std = policy(inp, detached=0 <= live_steps <= i)
-        eps = torch.randn(mu.shape, generator=generator)
+        eps = torch.randn(mu.shape, generator=generator, device=mu.device)
         u = mu + log_std.exp() * eps
         b = torch.tanh(u) * scale
         beliefs.append(b)
@@ -89,26 +89,34 @@ def _adam(
 class Agent:
     """SSPG (or SAC) learner: networks, optimisers, α, and the acting ``Actor``."""
 
-    def __init__(self, cfg: Config, spec: EnvSpec) -> None:
+    def __init__(self, cfg: Config, spec: EnvSpec, device: torch.device | str = 'cpu') -> None:
         spec.validate()
         self.cfg, self.spec = cfg, spec
+        self.device = dev = torch.device(device)
         a, seed = cfg.agent, cfg.train.seed
+        # Every network is initialised on the CPU from the same seeded generator, then moved: a
+        # seed gives the same initial weights on every device.
         self.init_gen = torch.Generator().manual_seed(seed)
         self.act_gen = torch.Generator().manual_seed(seed + 1)
-        self.train_gen = torch.Generator().manual_seed(seed + 2)
-        self.policy = BTPolicy(
+        self.train_gen = torch.Generator(device=dev).manual_seed(seed + 2)
+        acting_policy = BTPolicy(
             spec.obs_dim,
             spec.action_scale,
             cfg.network,
             self.init_gen,
             belief_input=a.algo == 'sspg',
         )
-        self.critic = CriticEnsemble(
+        critic = CriticEnsemble(
             spec.obs_dim, spec.action_dim, a.num_critics, cfg.network, self.init_gen
         )
+        # Acting stays on the CPU (64 chains of a small network: kernel launches would dominate
+        # on a GPU). On the CPU the learner and the actor share one policy; on another device the
+        # actor keeps a CPU copy that every actor step refreshes (``_sync_actor``).
+        self.policy = acting_policy if dev.type == 'cpu' else copy.deepcopy(acting_policy).to(dev)
+        self.critic = critic.to(dev)
         self.target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.log_alpha = nn.Parameter(torch.tensor(math.log(a.init_alpha)))
-        self.actor = Actor(cfg, spec, self.policy, self.act_gen, self.init_gen, self.critic)
+        self.log_alpha = nn.Parameter(torch.tensor(math.log(a.init_alpha), device=dev))
+        self.actor = Actor(cfg, spec, acting_policy, self.act_gen, self.init_gen, self.critic)
         betas = (0.9, 0.999)
         self.actor_opt = _adam(list(self.policy.parameters()), a.actor_lr, betas, a.adam_eps)
         self.critic_opt = _adam(list(self.critic.parameters()), a.critic_lr, betas, a.adam_eps)
@@ -121,6 +129,13 @@ class Agent:
         self.num_updates = 0
         self._target_params = list(self.target.parameters())
         self._critic_params = list(self.critic.parameters())
+
+    def _sync_actor(self) -> None:
+        """Copy the learner's policy into the actor's CPU copy (a no-op when they are one)."""
+        acting = self.actor.policy
+        if acting is not self.policy:
+            acting.load_state_dict(self.policy.state_dict())
+            acting.body.stale = self.policy.body.stale
 
     @property
     def alpha(self) -> Tensor:
@@ -196,6 +211,7 @@ class Agent:
             nn.utils.clip_grad_norm_(self.policy.parameters(), a.actor_grad_clip, foreach=True)
         self.actor_opt.step()
         self.policy.body.stale = True
+        self._sync_actor()
         out = {'actor_loss': actor_loss.detach(), 'log_prob': logp.detach().mean(), 'alpha': alpha}
         if a.learn_alpha:
             alpha_loss = losses.alpha_loss(self.log_alpha, logp, self.target_entropy)
@@ -213,6 +229,7 @@ class Agent:
         for prefix, mod in (('critic', self.critic), ('target', self.target)):
             t.update({f'{prefix}.{k}': v for k, v in mod.state_dict().items()})
         t['log_alpha'] = self.log_alpha.detach().reshape(1)
+        t = {k: v.cpu() for k, v in t.items()}
         for name, opt in (
             ('actor_opt', self.actor_opt),
             ('critic_opt', self.critic_opt),
@@ -220,7 +237,7 @@ class Agent:
         ):
             for i, st in opt.state_dict()['state'].items():
                 for k, v in st.items():
-                    t[f'{name}.{i}.{k}'] = v
+                    t[f'{name}.{i}.{k}'] = v.cpu()
         for name, gen in (
             ('init_gen', self.init_gen),
             ('act_gen', self.act_gen),
@@ -236,6 +253,7 @@ class Agent:
             'steps': self.actor.steps.state(),
             'alpha': float(self.alpha),
             'target_entropy': self.target_entropy,
+            'device': str(self.device),
             'actor_rng': self.actor.rng.bit_generator.state,
             'stale': {
                 'policy': self.policy.body.stale,
@@ -245,7 +263,14 @@ class Agent:
         }
 
     def load_state(self, tensors: dict[str, Tensor], meta: dict) -> None:
-        """Restore ``state_tensors``/``state_meta`` (policy and memories load apart)."""
+        """
+        Restore ``state_tensors``/``state_meta``, after ``restore_actor`` loaded the policy.
+
+        Tensors are read on the CPU and land on this agent's device. Generator states carry over
+        between machines with the same kind of device; otherwise the training generator is
+        re-seeded from the seed and the update count (a resume on another kind of device is not
+        bit-for-bit).
+        """
         for prefix, mod in (('critic', self.critic), ('target', self.target)):
             mod.load_state_dict(
                 {k.split('.', 1)[1]: v for k, v in tensors.items() if k.startswith(prefix + '.')}
@@ -268,18 +293,24 @@ class Agent:
                     state.setdefault(int(i), {})[k] = v
             sd['state'] = state
             opt.load_state_dict(sd)
+        self.num_updates = int(meta['num_updates'])
         for name, gen in (
             ('init_gen', self.init_gen),
             ('act_gen', self.act_gen),
             ('train_gen', self.train_gen),
         ):
-            gen.set_state(tensors[f'rng.{name}'])
-        self.num_updates = int(meta['num_updates'])
+            state = tensors[f'rng.{name}']
+            if state.numel() == gen.get_state().numel():
+                gen.set_state(state)
+            else:  # written on another kind of device: a generator state does not carry over
+                gen.manual_seed(self.cfg.train.seed + 2 + self.num_updates)
         self.actor.steps.load(meta['steps'])
         self.actor.rng.bit_generator.state = meta['actor_rng']
         self.policy.body.stale = bool(meta['stale']['policy'])
         self.critic.body.stale = bool(meta['stale']['critic'])
         self.target.body.stale = bool(meta['stale']['target'])
+        if self.actor.policy is not self.policy:  # restore_actor filled the actor's CPU copy
+            self.policy.load_state_dict(self.actor.policy.state_dict())
 
 
 def as_numpy_metrics(metrics: dict[str, Tensor]) -> dict[str, float]:

@@ -32,6 +32,7 @@ from sspg_ros.config import Config, config_from_dict, ConfigError
 from sspg_ros.core.actor import Actor
 from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.networks import BTPolicy
+from sspg_ros.errors import SspgError
 import torch
 from torch import Tensor
 
@@ -39,7 +40,7 @@ FORMAT = 'sspg_ros.checkpoint'
 FORMAT_VERSION = 1
 
 
-class CheckpointError(ValueError):
+class CheckpointError(SspgError, ValueError):
     """A checkpoint that cannot be used; the message names the file and the field."""
 
 

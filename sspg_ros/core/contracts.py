@@ -71,3 +71,4 @@ class ActInfo:
     steps: int  # reasoning steps k
     psrf: float  # PSRF at exit (NaN if never evaluated)
     stop: str  # why reasoning stopped: converged | max_steps | deadline | fixed
+    counted: bool = False  # the decision updated N̂ (an adaptive exploration decision, spec §4.5)

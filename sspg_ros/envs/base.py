@@ -7,13 +7,14 @@ from typing import Any
 
 import numpy as np
 from sspg_ros.core.contracts import EnvSpec
+from sspg_ros.errors import SspgError
 
 
-class EnvError(RuntimeError):
+class EnvError(SspgError, RuntimeError):
     """An environment produced something unusable (NaN observation or reward, wrong shape)."""
 
 
-class UnknownTaskError(ValueError):
+class UnknownTaskError(SspgError, ValueError):
     """A task id that no backend knows."""
 
 

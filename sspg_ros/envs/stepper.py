@@ -14,8 +14,8 @@ import time
 from typing import Callable, Sequence
 
 import numpy as np
+from sspg_ros.data.transition import Transition
 from sspg_ros.envs.base import Env
-from sspg_ros.transition import Transition
 
 
 @dataclass
@@ -86,10 +86,18 @@ class EnvStepper:
             )
         return a, None
 
-    def apply(self, action: np.ndarray) -> StepOutcome:
-        """Step the env with an already sanitised action; reset it when the episode ends."""
+    def apply(self, action: np.ndarray, reasoning_steps: int = 0) -> StepOutcome:
+        """
+        Step the env with an already sanitised action; reset it when the episode ends.
+
+        ``reasoning_steps``: the step count of the exploration decision behind the action (0:
+        none), carried in the transition for the learner's N̂.
+        """
         next_obs, reward, term, trunc = self.env.step(action)
-        t = Transition(self.obs, action, reward, next_obs, term, trunc, self.episode, self.step)
+        t = Transition(
+            self.obs, action, reward, next_obs, term, trunc, self.episode, self.step,
+            reasoning_steps,
+        )
         self.ret += reward
         self.step += 1
         if not (term or trunc):

@@ -20,8 +20,8 @@ from rclpy.duration import Duration
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sspg_ros.bag import rosbag2
-from sspg_ros.bag.rosbag2 import BagFormatError
+from sspg_ros.data.bag import rosbag2
+from sspg_ros.data.bag.rosbag2 import BagFormatError
 from sspg_ros.nodes.recorder import message_class
 from sspg_ros.ros.common import descriptor, run_node
 import yaml

@@ -22,9 +22,9 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
-from sspg_ros import transition
 from sspg_ros.core.actor import Actor
 from sspg_ros.core.checkpoint import CheckpointError, load_actor
+from sspg_ros.data import transition
 from sspg_ros.deploy import (
     Budget,
     check_observation,
@@ -188,8 +188,19 @@ class PolicyNode(Node):
                 self.get_logger().info(f'{path}: superseded by a newer checkpoint, not swapped in')
                 return None
             self.loaded_request = request
-            self.actor, self.meta, self.path = actor, meta, path
-            self.memory_generation += 1
+            # A swap replaces the weights only: acting goes on from the same memories (spec
+            # §4.1) and, in explore mode, the same N̂, which only this node's decisions move. An
+            # eval node never moves N̂, so it takes the checkpoint's, the learner's latest.
+            kept = self.actor is not None and self.actor.take_weights(actor)
+            if kept:
+                assert self.actor is not None
+                if self.mode == 'eval':
+                    self.actor.steps.load(actor.steps.state())
+                actor = self.actor
+            else:  # the first policy, or a network of another shape: memories drawn anew
+                self.actor = actor
+                self.memory_generation += 1
+            self.meta, self.path = meta, path
         spec = actor.spec
         info = {
             'checkpoint': str(Path(path).resolve()),
@@ -205,8 +216,10 @@ class PolicyNode(Node):
         }
         self.meta_pub.publish(String(data=json.dumps(info)))
         self.get_logger().info(
-            f'loaded {path}: {spec.task}, obs {spec.obs_dim}, '
-            f'action {spec.action_dim}, N̂ {actor.steps.mean:.2f}'
+            f'loaded {path}: {spec.task}, obs {spec.obs_dim}, action {spec.action_dim}, N̂ '
+            f'{actor.steps.mean:.2f}; '
+            + ('weights swapped in, memories kept' if kept else 'memories drawn')
+            + f' (generation {self.memory_generation})'
         )
         return None
 
@@ -288,6 +301,7 @@ class PolicyNode(Node):
                 self.stats.stale += 1
             self.last_tag = tag if tag is not None else self.last_tag
             action, info = actor.act(obs, self.mode, **budget.act_kwargs(t0))
+            n_hat = actor.steps.mean
         if not transition.finite(action.tolist()):
             self.stats.rejected += 1
             self.warn(
@@ -296,18 +310,23 @@ class PolicyNode(Node):
                 'error',
             )
             return
-        self.action_pub.publish(array_msg(action, label))
+        # the step count rides on the action to sim_bridge and into the recorded transition, so
+        # a learner elsewhere updates N̂ as this node did (spec §5.2)
+        self.action_pub.publish(
+            array_msg(action, transition.decision_label(label, info.steps if info.counted else 0))
+        )
         latency = time.perf_counter() - t0
         self.stats.add(latency, info.steps)
         self.stats_pub.publish(
             labelled_msg(
                 [
-                    ('steps', 1, 4),
-                    ('psrf', 1, 3),
-                    ('latency_ms', 1, 2),
-                    ('memory_generation', 1, 1),
+                    ('steps', 1, 5),
+                    ('psrf', 1, 4),
+                    ('latency_ms', 1, 3),
+                    ('memory_generation', 1, 2),
+                    ('n_hat', 1, 1),
                 ],
-                [float(info.steps), info.psrf, latency * 1e3, float(generation)],
+                [float(info.steps), info.psrf, latency * 1e3, float(generation), n_hat],
             )
         )
 
@@ -328,7 +347,11 @@ class PolicyNode(Node):
             message = f'{self.actor.spec.task} ({self.path or default_checkpoint()})'
             if wrong or summary['rejected_observations']:
                 level = DiagnosticStatus.WARN
-        summary.update({'foreign_types': wrong, 'budget': self.budget.__dict__})
+        summary.update({
+            'foreign_types': wrong, 'budget': self.budget.__dict__,
+            'n_hat': repr(self.actor.steps.mean) if self.actor is not None else 'nan',
+            'memory_generation': self.memory_generation,
+        })
         self.diag_pub.publish(diagnostics(self, [status(self, 'policy', level, message, summary)]))
 
 

@@ -10,7 +10,7 @@ each record (that cost the loop a third of its rate, measured). Each topic is su
 publisher appears (sspg_ros's own topics at once), with reliability and durability matched to
 what the publishers offer (as rosbag2 does). SIGINT or SIGTERM finalises the bag; after a
 SIGKILL, ``sspg_bag_recover`` restores everything up to the last complete chunk. Format:
-``sspg_ros.bag.writer``.
+``sspg_ros.data.bag.writer``.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sspg_ros.bag.rosbag2 import BagFormatError, qos_dict, TopicInfo
-from sspg_ros.bag.writer import BagWriter
+from sspg_ros.data.bag.rosbag2 import BagFormatError, qos_dict, TopicInfo
+from sspg_ros.data.bag.writer import BagWriter
 from sspg_ros.ros.common import descriptor, diagnostics, run_node, status
 
 # The transition record already holds (s, a, r, s', terminated, truncated): recording the

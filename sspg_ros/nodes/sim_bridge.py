@@ -3,7 +3,7 @@ sim_bridge: a Gymnasium MuJoCo or dm_control task as a ROS 2 environment.
 
 ``ros2 run sspg_ros sim_bridge --ros-args -p env:=InvertedPendulum-v5``. Lockstep mode (default)
 publishes an observation and steps when the action for it arrives (paired by the observation's
-layout label, see ``sspg_ros.transition``); real-time mode steps every control period with the
+layout label, see ``sspg_ros.data.transition``); real-time mode steps every control period with the
 latest action, as hardware would. Topics, parameters and QoS are listed in the README.
 """
 
@@ -23,7 +23,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rosgraph_msgs.msg import Clock
-from sspg_ros import transition
+from sspg_ros.data import transition
 from sspg_ros.envs import make_env
 from sspg_ros.envs.stepper import EnvStepper, StepOutcome
 from sspg_ros.ros.common import (
@@ -152,6 +152,7 @@ class SimBridge(Node):
         self.lock = threading.Lock()
         self.create_service(Trigger, '~/reset', self.on_reset, callback_group=group)
         self.latest: list[float] | None = None
+        self.latest_steps = 0  # reasoning steps of the decision behind `latest` (realtime)
         self.waiting_since: float | None = None
         self.started = False
         self.connected = False  # an action has arrived (lockstep startup handshake)
@@ -188,12 +189,12 @@ class SimBridge(Node):
         )
         self.waiting_since = time.perf_counter()
 
-    def step(self, action: list[float] | None) -> None:
+    def step(self, action: list[float] | None, reasoning_steps: int = 0) -> None:
         """Sanitise, step, publish everything about the step, then the next observation."""
         a, problem = self.sim.sanitise(action)
         if problem:
             self.warn(*problem)
-        out = self.sim.apply(a)
+        out = self.sim.apply(a, reasoning_steps if action is not None else 0)
         self.steps += 1
         done = out.episode_return is not None
         last = done and self.episodes and len(self.returns) + 1 >= self.episodes
@@ -262,17 +263,19 @@ class SimBridge(Node):
     def realtime_tick(self) -> None:
         """Step with the latest action every control period."""
         self.started = True
-        self.step(self.latest)
+        # a decision's step count goes with the first step that applies it (N̂ counts it once)
+        self.step(self.latest, self.latest_steps)
+        self.latest_steps = 0
 
     @_locked
     def on_action(self, msg: Float64MultiArray) -> None:
         """Lockstep: step on the action for the current observation; real-time: keep the latest."""
+        tag, reasoning_steps = transition.parse_decision(first_label(msg))
         if self.mode == 'realtime':
-            self.latest = list(msg.data)
+            self.latest, self.latest_steps = list(msg.data), reasoning_steps
             return
         if not self.started or self.waiting_since is None:
             return
-        tag = transition.parse_tag(first_label(msg))
         if tag is not None and tag != (self.sim.episode, self.sim.step):
             self.stale += 1
             self.warn(
@@ -284,7 +287,7 @@ class SimBridge(Node):
         self.waiting_since = None
         if not self.connected:
             self.connected, self.t0, self.steps = True, time.perf_counter(), 0
-        self.step(list(msg.data))
+        self.step(list(msg.data), reasoning_steps)
 
     @_locked
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

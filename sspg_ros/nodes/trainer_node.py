@@ -6,8 +6,8 @@ One-shot mode trains on the listed bags (directories or .mcap files) and exits; 
 (``watch_dir``) ingests every .mcap file below it once its writer has closed it, which closes the
 online loop through ROS alone: sim_bridge + policy_node + recorder + trainer_node. Each
 checkpoint's path goes out on the latched ``checkpoint`` topic. A file that cannot be used is
-logged with the reason, counted, and skipped; the node stays up. Learner:
-``sspg_ros.bag_learning``.
+logged with the reason, counted, and skipped; the node stays up. The learner is the CLI's
+(``sspg_ros.core.learner``), fed by ``sspg_ros.data.bag_feed``.
 """
 
 from __future__ import annotations
@@ -17,11 +17,10 @@ import rclpy
 from rclpy.duration import Duration
 from rclpy.logging import get_logger
 from rclpy.node import Node
-from sspg_ros.bag.reader import BagError
-from sspg_ros.bag_learning import BagLearner, closed_files
-from sspg_ros.config import Config, ConfigError, load_config, sac_config
-from sspg_ros.core.checkpoint import CheckpointError
-from sspg_ros.envs import EnvError, make_env, UnknownTaskError
+from sspg_ros.config import Config, load_config, sac_config
+from sspg_ros.data.bag_feed import BagFeed, closed_files
+from sspg_ros.envs import make_env
+from sspg_ros.errors import SspgError
 from sspg_ros.ros.common import descriptor, diagnostics, LATCHED_QOS, run_node, status
 from std_msgs.msg import String
 import torch
@@ -65,18 +64,26 @@ class TrainerNode(Node):
             read_only=True)).value or None
         threads = p('torch_threads', 1, descriptor(
             'torch intra-op threads', read_only=True, int_range=(1, 64))).value
+        device = p('device', '', descriptor(
+            "learner device: 'cpu', 'cuda', 'cuda:N' or 'auto' ('': the config's train.device)",
+            read_only=True)).value
         torch.set_num_threads(threads)
         if agent not in ('sspg', 'sac'):
-            raise ConfigError(f"parameter agent={agent!r}: expected 'sspg' or 'sac'")
+            raise SspgError(f"parameter agent={agent!r}: expected 'sspg' or 'sac'")
         cfg = load_config(config) if config else Config()
         cfg = sac_config(cfg) if agent == 'sac' else cfg.replace('agent', algo='sspg')
-        cfg = cfg.replace('train', seed=seed)
+        cfg = cfg.replace('train', seed=seed, **({'device': device} if device else {}))
         self.fallback = None
         if env:
             sim = make_env(env, cfg.train.max_episode_steps)
             self.fallback = sim.spec
             sim.close()
-        self.learner = BagLearner(cfg, out, log=self.get_logger().info)
+        self.earn_from = 0  # one-shot: every transition of the finished bags earns updates
+        if self.watch:  # online: updates start after learning_starts transitions, as in the CLI
+            self.earn_from = (
+                cfg.train.learning_starts if self.learning_starts < 0 else self.learning_starts
+            )
+        self.feed = BagFeed(cfg, out, learning_starts=self.earn_from, log=self.get_logger().info)
         self.refused: dict[str, str] = {}
         self.waiting: set[str] = set()
         self.since_save = 0
@@ -86,11 +93,6 @@ class TrainerNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         if not self.bags and not self.watch:
             self.get_logger().warn('neither bags nor watch_dir is set: nothing to train on')
-        self.earn_from = 0
-        if self.watch:  # online: updates start after learning_starts transitions, as in the CLI
-            self.earn_from = (
-                cfg.train.learning_starts if self.learning_starts < 0 else self.learning_starts
-            )
         self.scan()
         self.create_timer(1.0, self.scan)
         self.create_timer(0.002, self.train)
@@ -119,18 +121,21 @@ class TrainerNode(Node):
                     'it (after a crash: sspg_bag_recover)')
         for f in done:
             key = str(f.resolve())
-            if key in self.learner.ingested or key in self.refused:
+            if key in self.feed.ingested or key in self.refused:
                 continue
             self.waiting.discard(str(f))
             try:
-                n = self.learner.ingest(f, self.topic, self.fallback, self.earn_from)
-            except (BagError, ValueError, OSError) as e:
+                n = self.feed.ingest(f, self.topic, self.fallback)
+            except (SspgError, OSError) as e:
                 self.refused[key] = str(e)
                 self.get_logger().error(f'bag file refused: {e}')
                 continue
+            lr = self.feed.learner
+            assert lr is not None
             self.get_logger().info(
-                f'ingested {f}: {n} transitions (replay {len(self.learner.replay or [])}, '
-                f'{self.learner.progress.budget} updates to run); {self.learner.summary.text()}'
+                f'ingested {f}: {n} transitions (replay {len(lr.replay)}, '
+                f'{lr.schedule.budget} updates to run, N̂ {lr.steps.mean:.3f}); '
+                f'{self.feed.summary.text()}'
             )
 
     # ----- training -----
@@ -140,7 +145,8 @@ class TrainerNode(Node):
         one_shot = not self.watch
         if self.done:
             return
-        if self.learner.agent is None:
+        lr = self.feed.learner
+        if lr is None:
             if one_shot and not self.waiting:
                 self.get_logger().error(f'no usable bag among {self.bags}: nothing to train on')
                 self.finish()
@@ -148,26 +154,25 @@ class TrainerNode(Node):
         if one_shot and self.waiting:
             return  # listed files are still being written
         if one_shot and self.updates:  # the total wins over what the transitions earned
-            self.learner.progress.budget = max(0, self.updates - self.learner.agent.num_updates)
-        if not self.learner.ready(0 if one_shot else self.earn_from):
+            lr.schedule.budget = max(0, self.updates - lr.num_updates)
+        if not lr.ready():
             if one_shot:
-                n = len(self.learner.replay or [])
                 self.get_logger().error(
-                    f'the bags hold {n} usable transitions, fewer than one batch '
-                    f'({self.learner.cfg.agent.batch_size}): nothing to train on'
+                    f'the bags hold {len(lr.replay)} usable transitions, fewer than one batch '
+                    f'({lr.cfg.agent.batch_size}): nothing to train on'
                 )
                 self.finish()
             return
         try:
-            ran = self.learner.update(self.slice)
+            ran = lr.update(self.slice)
         except FloatingPointError as e:
             self.get_logger().error(f'training diverged, stopping updates: {e}')
             self.done = True
             return
         self.since_save += ran
-        if self.since_save >= self.every or (ran and self.learner.progress.budget == 0):
+        if self.since_save >= self.every or (ran and lr.schedule.budget == 0):
             self.save()
-        if one_shot and self.learner.progress.budget == 0:
+        if one_shot and lr.schedule.budget == 0:
             if self.since_save:
                 self.save()
             self.finish()
@@ -175,16 +180,18 @@ class TrainerNode(Node):
     def save(self) -> None:
         """Write the checkpoint and announce its policy export on the latched topic."""
         try:
-            path = self.learner.save()
-        except (CheckpointError, OSError) as e:
+            path = self.feed.save()
+        except (SspgError, OSError) as e:
             self.get_logger().error(f'checkpoint not written: {e}')
             return
         self.since_save = 0
         self.announced = str(path.resolve())
         self.pub.publish(String(data=self.announced))
-        m = self.learner.metrics
+        lr = self.feed.learner
+        assert lr is not None
+        m = lr.metrics
         self.get_logger().info(
-            f'checkpoint {path}: {self.learner.agent.num_updates} updates, critic loss '
+            f'checkpoint {path}: {lr.num_updates} updates, N̂ {lr.steps.mean:.3f}, critic loss '
             f'{m.get("critic_loss", float("nan")):.4g}, actor loss '
             f'{m.get("actor_loss", float("nan")):.4g}, alpha {m.get("alpha", float("nan")):.4g}'
         )
@@ -194,35 +201,37 @@ class TrainerNode(Node):
         self.done = True
         self.pub.wait_for_all_acked(Duration(seconds=5))
         self.get_logger().info(
-            f'done: {self.learner.summary.text()}; {len(self.refused)} file(s) refused; '
+            f'done: {self.feed.summary.text()}; {len(self.refused)} file(s) refused; '
             f'last checkpoint {self.announced}'
         )
         rclpy.try_shutdown()
 
     def publish_diagnostics(self) -> None:
         """1 Hz: progress, losses, ingested and refused files."""
-        lr = self.learner
+        lr = self.feed.learner
         values = {
-            'updates': lr.agent.num_updates if lr.agent else 0,
-            'budget': lr.progress.budget,
-            'replay': len(lr.replay) if lr.replay is not None else 0,
-            'files_ingested': len(lr.ingested),
+            'updates': lr.num_updates if lr else 0,
+            'budget': lr.schedule.budget if lr else 0,
+            'replay': len(lr.replay) if lr else 0,
+            'n_hat': repr(lr.steps.mean) if lr else 'nan',
+            'device': str(lr.device) if lr else '',
+            'files_ingested': len(self.feed.ingested),
             'files_refused': len(self.refused),
             'files_waiting': len(self.waiting),
             'last_checkpoint': self.announced,
         }
-        values.update({k: f'{v:.4g}' for k, v in lr.metrics.items()})
+        values.update({k: f'{v:.4g}' for k, v in (lr.metrics if lr else {}).items()})
         level = DiagnosticStatus.WARN if self.refused else DiagnosticStatus.OK
         self.diag_pub.publish(diagnostics(self, [status(
-            self, 'trainer', level, lr.summary.text(), values,
-            hardware_id=lr.spec.task if lr.spec else '')]))
+            self, 'trainer', level, self.feed.summary.text(), values,
+            hardware_id=lr.spec.task if lr else '')]))
 
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run sspg_ros trainer_node``."""
     try:
         return run_node(TrainerNode, args)
-    except (ConfigError, CheckpointError, UnknownTaskError, EnvError) as e:
+    except SspgError as e:
         get_logger('trainer_node').error(str(e))
         return 2
 

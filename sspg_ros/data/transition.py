@@ -1,17 +1,20 @@
 """
 The per-step transition record: a self-describing Float64MultiArray (ROS-free codec).
 
-``layout.dim`` names consecutive slices of ``data``, in this order::
+``layout.dim`` names consecutive slices of ``data``, in this order:
+``observation[n]``, ``action[d]``, ``reward[1]``, ``next_observation[n]``, ``terminated[1]``,
+``truncated[1]``, ``episode[1]``, ``step[1]`` and, since records carry N̂'s input,
+``reasoning_steps[1]``. Any MCAP reader can rebuild (s, a, r, s′, terminated, truncated) exactly;
+``episode`` and ``step`` (the 0-based step within the episode) let a reader detect a lost record
+instead of mis-pairing; ``reasoning_steps`` is the step count k of the exploration decision that
+chose the action, 0 when none did (evaluation mode, a held safe action, SAC), so a learner in
+another process updates N̂ as the actor did (spec §5.2). Records without that last slice (older
+bags) still decode, with ``reasoning_steps`` None. Each dim's ``size`` is the slice length and
+``stride`` the remaining length from that slice on (the ROS convention).
 
-observation[n] action[d] reward[1] next_observation[n] terminated[1] truncated[1] episode[1]
-step[1]
-
-so any MCAP reader can rebuild (s, a, r, s′, terminated, truncated) exactly; ``episode`` and
-``step`` (the 0-based step within the episode) let a reader detect a lost record instead of
-mis-pairing. Each dim's ``size`` is the slice length and ``stride`` the remaining length from that
-slice on (the ROS convention). The same tag scheme pairs observations and actions: ``tag(episode,
-step)`` is written as the label of an observation's only dim, and a policy echoes it in the label
-of its action.
+The same tag scheme pairs observations and actions: ``tag(episode, step)`` is written as the label
+of an observation's only dim; a policy echoes it in the label of its action, followed by
+``/k<steps>`` for an exploration decision (``decision_label``).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import math
 from typing import Any, Sequence
 
 import numpy as np
+from sspg_ros.errors import SspgError
 
 FIELDS = (
     'observation',
@@ -31,10 +35,12 @@ FIELDS = (
     'truncated',
     'episode',
     'step',
+    'reasoning_steps',
 )
+BASE_FIELDS = FIELDS[:-1]  # the layout of records written before reasoning_steps
 
 
-class TransitionError(ValueError):
+class TransitionError(SspgError, ValueError):
     """A transition record that cannot be decoded; the message names the field."""
 
 
@@ -50,6 +56,7 @@ class Transition:
     truncated: bool
     episode: int
     step: int
+    reasoning_steps: int | None = None  # None: the record did not carry it
 
 
 def encode(t: Transition) -> tuple[list[tuple[str, int, int]], list[float]]:
@@ -64,6 +71,8 @@ def encode(t: Transition) -> tuple[list[tuple[str, int, int]], list[float]]:
         [float(t.episode)],
         [float(t.step)],
     ]
+    if t.reasoning_steps is not None:
+        parts.append([float(t.reasoning_steps)])
     sizes = [len(p) for p in parts]
     dims, remaining = [], sum(sizes)
     for name, size in zip(FIELDS, sizes):
@@ -78,10 +87,12 @@ class Layout:
 
     def __init__(self, labels: Sequence[str], sizes: Sequence[int]) -> None:
         labels, sizes = [str(x) for x in labels], [int(x) for x in sizes]
-        if labels != list(FIELDS):
+        if labels not in (list(FIELDS), list(BASE_FIELDS)):
             raise TransitionError(
-                f'transition layout labels are {labels}, expected {list(FIELDS)}'
+                f'transition layout labels are {labels}, expected {list(FIELDS)} (or, from '
+                f'older recordings, {list(BASE_FIELDS)})'
             )
+        self.fields = FIELDS[: len(labels)]
         for name, size in zip(FIELDS, sizes):
             if name not in ('observation', 'action', 'next_observation') and size != 1:
                 raise TransitionError(f'transition field {name!r} has size {size}, expected 1')
@@ -101,7 +112,9 @@ class Layout:
             )
         if not np.isfinite(x).all():
             b = self.bounds
-            bad = [n for i, n in enumerate(FIELDS) if not np.isfinite(x[b[i]:b[i + 1]]).all()]
+            bad = [
+                n for i, n in enumerate(self.fields) if not np.isfinite(x[b[i]:b[i + 1]]).all()
+            ]
             raise TransitionError(f'transition field {bad[0]!r} holds non-finite values')
         b = self.bounds
         return Transition(
@@ -113,6 +126,7 @@ class Layout:
             bool(x[b[5]]),
             int(x[b[6]]),
             int(x[b[7]]),
+            int(x[b[8]]) if len(self.fields) == len(FIELDS) else None,
         )
 
 
@@ -127,8 +141,31 @@ def tag(episode: int, step: int) -> str:
     return f'e{episode}s{step}'
 
 
+def decision_label(label: str, explore_steps: int) -> str:
+    """
+    Label of an action: the observation's label, plus ``/k<steps>`` for an exploration decision.
+
+    ``explore_steps`` is the decision's reasoning-step count when it updated the actor's N̂, 0
+    otherwise (nothing is appended).
+    """
+    return f'{label}/k{explore_steps}' if explore_steps > 0 else label
+
+
+def parse_decision(label: str) -> tuple[tuple[int, int] | None, int]:
+    """Inverse of ``decision_label``: (the tag or None, the exploration step count or 0)."""
+    tag_part, _, rest = label.partition('/')
+    steps = 0
+    if rest.startswith('k'):
+        try:
+            steps = max(0, int(rest[1:]))
+        except ValueError:
+            steps = 0
+    return parse_tag(tag_part), steps
+
+
 def parse_tag(label: str) -> tuple[int, int] | None:
-    """Inverse of ``tag``; None if the label is not a tag."""
+    """Inverse of ``tag`` (a ``/k<steps>`` suffix is ignored); None if the label is not a tag."""
+    label = label.partition('/')[0]
     if not label.startswith('e') or 's' not in label:
         return None
     ep, _, st = label[1:].partition('s')

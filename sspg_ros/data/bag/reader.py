@@ -2,7 +2,7 @@
 Read transitions back from MCAP bags (ours, or what ``ros2 bag record -s mcap`` writes).
 
 The transition topic is the one whose last name segment is ``transition`` (type
-``std_msgs/msg/Float64MultiArray``, layout in ``sspg_ros.transition``); the optional
+``std_msgs/msg/Float64MultiArray``, layout in ``sspg_ros.data.transition``); the optional
 ``environment`` topic (``std_msgs/msg/String``, JSON) names the task. CDR is parsed directly:
 the layout prefix of a stream rarely changes, so after the first message a record costs one
 ``np.frombuffer``.
@@ -26,15 +26,16 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import breakup_chunk, StreamReader
 import numpy as np
-from sspg_ros import transition
-from sspg_ros.bag import rosbag2
-from sspg_ros.transition import Transition, TransitionError
+from sspg_ros.data import transition
+from sspg_ros.data.bag import rosbag2
+from sspg_ros.data.transition import Transition, TransitionError
+from sspg_ros.errors import SspgError
 
 ARRAY_TYPE = 'std_msgs/msg/Float64MultiArray'
 STRING_TYPE = 'std_msgs/msg/String'
 
 
-class BagError(ValueError):
+class BagError(SspgError, ValueError):
     """A bag file that cannot be used; the message names the file and the reason."""
 
 

@@ -16,6 +16,7 @@ import re
 import sys
 from typing import Any
 
+from sspg_ros.errors import SspgError
 import yaml
 
 METADATA_VERSION = 9
@@ -31,7 +32,7 @@ INFINITE = {'sec': 9223372036, 'nsec': 854775807}
 MAGIC = b'\x89MCAP0\r\n'
 
 
-class BagFormatError(ValueError):
+class BagFormatError(SspgError, ValueError):
     """A bag or message definition that cannot be used; the message names what and where."""
 
 

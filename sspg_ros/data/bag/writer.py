@@ -19,8 +19,8 @@ from pathlib import Path
 
 import mcap
 from mcap.writer import CompressionType, Writer
-from sspg_ros.bag import rosbag2
-from sspg_ros.bag.rosbag2 import BagFormatError, FileInfo, TopicInfo
+from sspg_ros.data.bag import rosbag2
+from sspg_ros.data.bag.rosbag2 import BagFormatError, FileInfo, TopicInfo
 import yaml
 
 COMPRESSION = {'none': CompressionType.NONE, 'zstd': CompressionType.ZSTD}

@@ -21,8 +21,8 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk, StreamReader
 from mcap.writer import CompressionType, Writer
-from sspg_ros.bag import rosbag2
-from sspg_ros.bag.rosbag2 import BagFormatError, FileInfo, TopicInfo
+from sspg_ros.data.bag import rosbag2
+from sspg_ros.data.bag.rosbag2 import BagFormatError, FileInfo, TopicInfo
 import yaml
 
 
