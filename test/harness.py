@@ -1,5 +1,9 @@
 """
-Harness for node tests and benchmarks: a colcon install tree, installed executables, a probe.
+Harness for the node tests and benchmarks: a colcon install tree, installed executables, a probe.
+
+It lives with the tests (the installed package does not need it); ``bench/`` imports it from here.
+It runs in whatever environment runs it: colcon and the ROS Python packages come from that
+interpreter's prefix (the project's ``.venv`` when run by ``scripts/test.sh``).
 
 Every test gets its own ROS domain and discovery stays on loopback. Waits are on events (a message,
 a process exit) with generous timeouts, never on sleeps.
@@ -11,6 +15,7 @@ import itertools
 import os
 from pathlib import Path
 import subprocess
+import sys
 import threading
 import time
 from typing import Any, Callable
@@ -19,8 +24,9 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-REPO = Path(__file__).resolve().parents[2]
-VENV = REPO / '.venv'
+REPO = Path(__file__).resolve().parents[1]
+VENV = Path(sys.prefix)  # the environment running the tests, e.g. the project's .venv
+SITE = f'python{sys.version_info.major}.{sys.version_info.minor}'
 _domains = itertools.count(int(os.environ.get('SSPG_TEST_DOMAIN_BASE', '60')) + os.getpid() % 20)
 
 
@@ -54,7 +60,7 @@ def ros_env(prefix: Path, domain: int) -> dict[str, str]:
     env.update(
         {
             'AMENT_PREFIX_PATH': f'{prefix}{os.pathsep}{VENV}',
-            'PYTHONPATH': str(prefix / 'lib' / 'python3.11' / 'site-packages'),
+            'PYTHONPATH': str(prefix / 'lib' / SITE / 'site-packages'),
             'ROS_DOMAIN_ID': str(domain),
             'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
             'MUJOCO_GL': 'disable',

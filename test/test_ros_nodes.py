@@ -5,6 +5,7 @@ Each test uses its own ROS domain; every wait is on a message, a service answer 
 """
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -17,7 +18,8 @@ from rcl_interfaces.srv import SetParameters
 import rclpy.qos
 from rosgraph_msgs.msg import Clock
 from sspg_ros.config import Config
-from sspg_ros.core.checkpoint import load_actor
+from sspg_ros.core.checkpoint import load_actor, save_checkpoint
+from sspg_ros.core.learner import Learner
 from sspg_ros.data import transition
 from sspg_ros.envs import make_env
 from sspg_ros.envs.stepper import EnvStepper, run_episodes
@@ -25,6 +27,7 @@ from sspg_ros.ros.common import array_msg, CONTROL_QOS, LATCHED_QOS, STATS_QOS
 from sspg_ros.training import Trainer
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
+import torch
 
 TASK = 'InvertedPendulum-v5'
 
@@ -299,3 +302,73 @@ def test_realtime_dm_control_holds_the_safe_action_without_a_policy(
     assert steps == list(range(steps[0], steps[0] + 20))
     assert clock[-1].clock.nanosec % 10_000_000 == 0  # cartpole's 10 ms control period
     assert 'no action arrived in time' in sim.output()
+
+
+def test_a_swap_replaces_the_weights_and_keeps_memories_and_n_hat(
+    install, domain, probe, procs, tmp_path
+):
+    """An explore-mode node acts exactly as an in-process actor that only ever took new weights."""
+    cfg = Config().replace('network', hidden_dim=32).replace('train', env=TASK)
+    first = Learner(cfg, make_env(TASK).spec).save(tmp_path / 'first')
+    reference, _ = load_actor(first)
+    # the same weights with other memories, N̂ and chain generator: a node that took those would
+    # act differently from the reference
+    same, _ = load_actor(first)
+    same.reset_memory()
+    same.steps.load({'mean': 9.5, 'min_check': 8, 'train_length': 10})
+    same.rng.bit_generator.state = np.random.default_rng(99).bit_generator.state
+    same = save_checkpoint(tmp_path / 'same_weights', same)
+    # new weights: every belief goes to c·tanh(atanh(0.5)) = 1.5 with σ ≈ 5e-5
+    fixed, _ = load_actor(first)
+    with torch.no_grad():
+        fixed.policy.body.weight[-1].zero_()
+        fixed.policy.body.bias[-1][..., 0] = math.atanh(0.5)
+        fixed.policy.body.bias[-1][..., 1] = -10.0
+    fixed = save_checkpoint(tmp_path / 'fixed', fixed)
+    actions = probe.subscribe(Float64MultiArray, 'action', CONTROL_QOS)
+    diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=50))
+    metadata = probe.subscribe(String, '/policy_node/metadata', LATCHED_QOS)
+    pub = probe.node.create_publisher(Float64MultiArray, 'observation', CONTROL_QOS)
+    announce = probe.node.create_publisher(String, 'checkpoint', LATCHED_QOS)
+    procs.append(Process(install, 'policy_node', {'mode': 'explore', 'checkpoint': str(first)},
+                         domain, tmp_path))
+    probe.wait_for(lambda: metadata and pub.get_subscription_count() > 0, 120, 'policy metadata')
+    rng = np.random.default_rng(0)
+    step = iter(range(1000))
+
+    def decide(n):
+        for _ in range(n):
+            obs, i = rng.normal(0.0, 0.1, 4), next(step)
+            k = len(actions)
+            pub.publish(array_msg(obs, transition.tag(0, i)))
+            probe.wait_for(lambda: len(actions) > k, 60, f'the action for step {i}')
+            want, info = reference.act(obs, 'explore', min_steps=2, threshold=1.1)
+            got = actions[-1]
+            assert np.array_equal(got.data, want), (i, got.data, want)
+            assert got.layout.dim[0].label == f'e0s{i}/k{info.steps}'
+
+    def swap(path):
+        announce.publish(String(data=str(path)))
+        probe.wait_for(
+            lambda: json.loads(metadata[-1].data)['checkpoint'] == str(path.resolve()), 60,
+            f'policy_node to load {path.name}',
+        )
+
+    decide(15)
+    swap(same)
+    decide(15)  # memories, N̂ and generator carried on: still the reference's actions
+    swap(fixed)
+    assert reference.take_weights(load_actor(fixed)[0])
+    decide(15)  # the new weights are in use
+    assert np.allclose([a.data[0] for a in actions[-15:]], 1.5, atol=1e-3)
+
+    def policy_status():
+        for arr in diags[::-1]:
+            for s in arr.status:
+                if s.name == 'policy_node: policy':
+                    return {kv.key: kv.value for kv in s.values}
+        return {}
+
+    probe.wait_for(lambda: policy_status().get('actions') == '45', 30, 'diagnostics of 45')
+    assert policy_status()['n_hat'] == repr(reference.steps.mean) != repr(9.5)
+    assert policy_status()['memory_generation'] == '1'

@@ -7,13 +7,20 @@ loop through ROS alone: sim_bridge + policy_node + recorder + trainer_node.
 """
 
 import json
+import math
+import signal
 
+from diagnostic_msgs.msg import DiagnosticArray
 from harness import Process
 import rclpy.qos
+from sspg_ros.config import load_config
 from sspg_ros.core.checkpoint import load_actor
+from sspg_ros.core.learner import Learner
+from sspg_ros.data import transition
+from sspg_ros.data.bag_feed import BagFeed, closed_files
 from sspg_ros.envs import make_env
 from sspg_ros.ros.common import LATCHED_QOS
-from std_msgs.msg import Float64, Float64MultiArray, String
+from std_msgs.msg import Float64, Float64MultiArray, Int32, String
 from test_bag_learning import _random_transitions, write_foreign_bag
 
 TASK = 'InvertedPendulum-v5'
@@ -98,3 +105,58 @@ def test_continuous_mode_closes_the_online_loop(install, domain, probe, procs, t
     # the loop kept running while the policy was swapped
     n = len(live)
     probe.wait_for(lambda: len(live) > n + 100, 60, 'the loop to go on after the swap')
+
+
+def test_n_hat_reaches_the_learner_with_the_recorded_experience(
+    install, domain, probe, procs, tmp_path
+):
+    """Explore-mode policy_node over sim_bridge, recorded; the learner's N̂ is the node's."""
+    cfg = load_config(_preset(install))
+    fresh = Learner(cfg, make_env(TASK).spec).save(tmp_path / 'fresh')  # N̂ = initial_steps
+    bag = tmp_path / 'bags' / 'explore'
+    live = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
+    lengths = probe.subscribe(Int32, 'episode_length', rclpy.qos.QoSProfile(depth=100))
+    diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=100))
+    procs.append(Process(install, 'policy_node', {'mode': 'explore', 'checkpoint': str(fresh)},
+                         domain, tmp_path))
+    rec = Process(install, 'recorder',
+                  {'output': str(bag), 'max_bag_duration_s': 0.5, 'chunk_size_kb': 16},
+                  domain, tmp_path)
+    procs.append(rec)
+    probe.wait_for(
+        lambda: probe.node.count_subscribers('/transition') >= 2
+        and probe.node.count_publishers('/policy_node/reasoning') > 0,
+        120, 'recorder and policy_node',
+    )
+    episodes = 25
+    sim = Process(install, 'sim_bridge',
+                  {'env': TASK, 'seed': 4, 'episodes': episodes, 'wait_for_subscribers': 2,
+                   'action_timeout_ms': 600000.0}, domain, tmp_path)
+    procs.append(sim)
+    assert sim.wait(240) == 0, sim.output()
+    probe.wait_for(lambda: len(lengths) == episodes, 60, f'{episodes} episode lengths')
+    total = sum(m.data for m in lengths)
+    probe.wait_for(lambda: len(live) == total, 60, f'{total} transitions')
+
+    def status(name):
+        for arr in diags[::-1]:
+            for s in arr.status:
+                if s.name == name:
+                    return {kv.key: kv.value for kv in s.values}
+        return {}
+
+    probe.wait_for(lambda: status('policy_node: policy').get('actions') == str(total), 60,
+                   f'policy_node to report {total} actions')
+    probe.wait_for(lambda: status('recorder: recorder').get('/transition') == str(total), 60,
+                   f'the recorder to report {total} transitions')
+    rec.proc.send_signal(signal.SIGINT)
+    assert rec.wait(60) == 0, rec.output()
+    node_n_hat = float(status('policy_node: policy')['n_hat'])
+    files, still_open, _ = closed_files([bag])
+    assert files and not still_open
+    feed = BagFeed(cfg, tmp_path / 'learner', log=lambda _: None)
+    assert sum(feed.ingest(f) for f in files) == total
+    steps = [transition.decode(m.layout.dim, m.data).reasoning_steps for m in live]
+    assert all(k >= 2 for k in steps)  # adaptive exploration decisions: k >= min_steps
+    assert feed.learner.steps.mean == node_n_hat != cfg.reasoning.initial_steps
+    assert feed.learner.steps.train_length == math.ceil(node_n_hat)

@@ -89,7 +89,19 @@ def _adam(
 class Agent:
     """SSPG (or SAC) learner: networks, optimisers, α, and the acting ``Actor``."""
 
-    def __init__(self, cfg: Config, spec: EnvSpec, device: torch.device | str = 'cpu') -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        spec: EnvSpec,
+        device: torch.device | str = 'cpu',
+        acting_copy: bool | None = None,
+    ) -> None:
+        """
+        Build the networks on ``device``.
+
+        ``acting_copy``: the actor acts with a CPU copy of the policy, refreshed after every
+        actor step; None (default): exactly when ``device`` is not the CPU.
+        """
         spec.validate()
         self.cfg, self.spec = cfg, spec
         self.device = dev = torch.device(device)
@@ -112,7 +124,9 @@ class Agent:
         # Acting stays on the CPU (64 chains of a small network: kernel launches would dominate
         # on a GPU). On the CPU the learner and the actor share one policy; on another device the
         # actor keeps a CPU copy that every actor step refreshes (``_sync_actor``).
-        self.policy = acting_policy if dev.type == 'cpu' else copy.deepcopy(acting_policy).to(dev)
+        if acting_copy is None:
+            acting_copy = dev.type != 'cpu'
+        self.policy = copy.deepcopy(acting_policy).to(dev) if acting_copy else acting_policy
         self.critic = critic.to(dev)
         self.target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(a.init_alpha), device=dev))

@@ -72,7 +72,15 @@ class Learner:
         *,
         learning_starts: int | None = None,
         device: str | None = None,
+        acting_copy: bool | None = None,
     ) -> None:
+        """
+        Build a fresh learner for ``spec``.
+
+        ``learning_starts`` overrides ``train.learning_starts`` (a one-shot trainer: 0);
+        ``device`` overrides ``train.device``; ``acting_copy`` is ``Agent``'s (a CPU test of the
+        path a GPU learner takes).
+        """
         self.cfg, self.spec = cfg, spec
         self.device = resolve_device(device or cfg.train.device)
         # Flush denormals to zero: after a few thousand updates, tiny gradients and Adam moments
@@ -80,7 +88,7 @@ class Learner:
         # (InvertedPendulum, paper settings: 34 vs < 14 updates/s, measured). GPU kernels flush
         # them by default too.
         torch.set_flush_denormal(True)
-        self.agent = Agent(cfg, spec, self.device)
+        self.agent = Agent(cfg, spec, self.device, acting_copy)
         self.replay = ReplayBuffer(cfg.train.replay_size, spec.obs_dim, spec.action_dim)
         self.rng = np.random.default_rng(cfg.train.seed + 3)  # samples the batches
         t = cfg.train
