@@ -29,7 +29,7 @@ def _cfg(**train):
 
 
 def _run(learner, env, steps):
-    """The CLI's loop in miniature: warm-up, explore, add, update."""
+    """Run the CLI's loop in miniature: warm-up, explore, add, update."""
     obs = env.reset(seed=0)
     for t in range(steps):
         if t < learner.cfg.train.random_steps:
@@ -123,7 +123,9 @@ def test_resumable_checkpoints_from_before_the_shared_learner_still_load(tmp_pat
         assert torch.equal(x, y), k
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason='needs a CUDA device; this torch sees none')
+@pytest.mark.skipif(
+    not torch.cuda.is_available(), reason='needs a CUDA device; this torch sees none'
+)
 def test_cuda_learner_trains_and_its_checkpoint_loads_on_the_cpu(tmp_path):
     env = make_env(TASK)
     gpu = Learner(_cfg(device='cuda'), env.spec)

@@ -277,7 +277,8 @@ def test_sim_bridge_clips_and_rejects_bad_actions(install, domain, probe, procs,
     assert [d.label for d in records[0].layout.dim] == list(transition.FIELDS)
     decoded = transition.decode(records[0].layout.dim, records[0].data)
     assert decoded.action.tolist() == [3.0] and (decoded.episode, decoded.step) == (0, 0)
-    index = [(int(r.data[-2]), int(r.data[-1]), r.data[-4] or r.data[-3]) for r in records[:4]]
+    rows = [transition.decode(r.layout.dim, r.data) for r in records[:4]]
+    index = [(t.episode, t.step, t.terminated or t.truncated) for t in rows]
     for (ep, st, done), (ep2, st2, _) in zip(index, index[1:]):
         assert (ep2, st2) == ((ep + 1, 0) if done else (ep, st + 1))
 

@@ -1,13 +1,15 @@
 """
 Checkpoints: safetensors weights plus JSON metadata; nothing is ever unpickled.
 
-A checkpoint is a directory::
+A checkpoint is a directory of four files:
 
-meta.json              format, format_version, config, spec, N̂ state, env_steps, sha256 of every
-file policy.safetensors     BT-policy weights and SN vectors ('policy.*'), action memories
-('memory.*') learner.safetensors    critics, targets, optimiser states, log α, generator states
-(resume only) replay.safetensors     the filled replay buffer in insertion order
-(resume only)
+- ``meta.json``: format, format_version, config, spec, N̂ state, env_steps, the SHA-256 of every
+  other file, and a trainer's own state (``learner``, ``loop``, ``bag_trainer``);
+- ``policy.safetensors``: BT-policy weights and SN vectors (``policy.*``), action memories
+  (``memory.*``);
+- ``learner.safetensors`` (resume only): critics, targets, optimiser states, log α, generator
+  states, always stored from the CPU, so a checkpoint written on a GPU loads on a CPU and back;
+- ``replay.safetensors`` (resume only): the filled replay buffer in insertion order.
 
 The policy loads from meta.json and policy.safetensors alone. Writes go to a temporary sibling
 directory that is renamed into place, so a reader never sees a half-written checkpoint. Every

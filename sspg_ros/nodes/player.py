@@ -19,11 +19,10 @@ import rclpy
 from rclpy.duration import Duration
 from rclpy.logging import get_logger
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from sspg_ros.data.bag import rosbag2
 from sspg_ros.data.bag.rosbag2 import BagFormatError
-from sspg_ros.nodes.recorder import message_class
-from sspg_ros.ros.common import descriptor, run_node
+from sspg_ros.ros.common import descriptor, message_class, qos_profile, run_node
 import yaml
 
 
@@ -36,12 +35,7 @@ def _qos(channel_metadata: dict[str, str]) -> QoSProfile:
     latched = bool(offered) and all(
         p.get('durability') in ('transient_local', 1) for p in offered
     )
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=1000,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
-    )
+    return qos_profile(1000, reliable, latched)
 
 
 class Player(Node):

@@ -15,15 +15,21 @@ SIGKILL, ``sspg_bag_recover`` restores everything up to the last complete chunk.
 
 from __future__ import annotations
 
-import importlib
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from sspg_ros.data.bag.rosbag2 import BagFormatError, qos_dict, TopicInfo
 from sspg_ros.data.bag.writer import BagWriter
-from sspg_ros.ros.common import descriptor, diagnostics, run_node, status
+from sspg_ros.ros.common import (
+    descriptor,
+    diagnostics,
+    message_class,
+    qos_profile,
+    run_node,
+    status,
+)
 
 # The transition record already holds (s, a, r, s', terminated, truncated): recording the
 # observation and action topics too would triple the messages per step (add them to ``topics``
@@ -43,12 +49,6 @@ KNOWN = {
     'episode_return': ('std_msgs/msg/Float64', False),
     'episode_length': ('std_msgs/msg/Int32', False),
 }
-
-
-def message_class(type_name: str) -> type:
-    """Import the Python class of 'pkg/msg/Type'."""
-    pkg, kind, name = type_name.split('/')
-    return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
 
 
 class Recorder(Node):
@@ -131,16 +131,7 @@ class Recorder(Node):
                 self.get_logger().error(f'cannot record {name} ({type_name}): {e}')
                 self.subscribed[name] = None
                 continue
-            qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST,
-                depth=10000,
-                reliability=(
-                    ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT
-                ),
-                durability=(
-                    DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE
-                ),
-            )
+            qos = qos_profile(10000, reliable, latched)
             self.subscribed[name] = self.readers.create_subscription(
                 cls, name, lambda _: None, qos, raw=True
             )

@@ -11,6 +11,7 @@ and publisher accepts the standard QoS overrides
 
 from __future__ import annotations
 
+import importlib
 import time
 from typing import Any, Callable, Sequence
 
@@ -24,18 +25,25 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 
-def _qos(depth: int, reliable: bool = True, latched: bool = False) -> QoSProfile:
+def qos_profile(depth: int, reliable: bool = True, latched: bool = False) -> QoSProfile:
+    """Keep-last QoS: reliable or best effort, transient-local ("latched") or volatile."""
     return QoSProfile(
         depth=depth, history=HistoryPolicy.KEEP_LAST,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
-CONTROL_QOS = _qos(1)
-RECORD_QOS = _qos(1000)
-STATS_QOS = _qos(10, reliable=False)
-LATCHED_QOS = _qos(1, latched=True)
-EVENT_QOS = _qos(100)
+CONTROL_QOS = qos_profile(1)
+RECORD_QOS = qos_profile(1000)
+STATS_QOS = qos_profile(10, reliable=False)
+LATCHED_QOS = qos_profile(1, latched=True)
+EVENT_QOS = qos_profile(100)
+
+
+def message_class(type_name: str) -> type:
+    """Import the Python class of a message type named 'pkg/msg/Type'."""
+    pkg, kind, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
 
 
 def quiet_publisher(node: Node, msg_type: Any, topic: str, qos: Any) -> Any:
@@ -64,7 +72,7 @@ def make_executor() -> Executor:
 
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
-    """Init rclpy, spin the node on a multi-threaded executor, shut down cleanly; return 0."""
+    """Init rclpy, spin the node on ``make_executor``'s executor, shut down cleanly; return 0."""
     rclpy.init(args=args)
     node = None
     try:
@@ -89,9 +97,6 @@ class Throttle:
 
     def __init__(self, node: Node, period_s: float = 1.0) -> None:
         self.node, self.period, self.last = node, period_s, {}
-        import time as _time
-
-        self.clock = _time.monotonic
 
     def __call__(self, kind: str, message: str, level: str = 'warn') -> None:
         """Log ``message`` unless one of the same ``kind`` was logged within the period."""

@@ -97,10 +97,6 @@ class FastSubscription:
                 self.handler(taken[0])
                 end = clock() + self.spin_s
 
-    def count_publishers(self) -> int:
-        """Return the number of matched publishers."""
-        return self.helper.count_publishers(self.sub.topic_name)
-
     def close(self) -> None:
         """Stop the thread and destroy the helper node."""
         self.stopping = True
