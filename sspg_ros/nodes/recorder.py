@@ -36,7 +36,7 @@ from sspg_ros.ros.common import (
 # to replay them to a live policy_node with the player).
 DEFAULT_TOPICS = ['transition', 'environment', 'episode_return', 'episode_length']
 
-# sspg_ros's own topic contract (README, "Topics"): these are subscribed at once, before their
+# sspg_ros's own topic contract (docs/nodes.md): these are subscribed at once, before their
 # publishers appear, so a recorder started first misses nothing. Others are discovered.
 KNOWN = {
     'transition': ('std_msgs/msg/Float64MultiArray', False),

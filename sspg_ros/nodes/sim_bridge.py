@@ -4,7 +4,7 @@ sim_bridge: a Gymnasium MuJoCo or dm_control task as a ROS 2 environment.
 ``ros2 run sspg_ros sim_bridge --ros-args -p env:=InvertedPendulum-v5``. Lockstep mode (default)
 publishes an observation and steps when the action for it arrives (paired by the observation's
 layout label, see ``sspg_ros.data.transition``); real-time mode steps every control period with the
-latest action, as hardware would. Topics, parameters and QoS are listed in the README.
+latest action, as hardware would. Topics, parameters and QoS are listed in docs/nodes.md.
 """
 
 from __future__ import annotations

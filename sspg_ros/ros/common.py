@@ -1,7 +1,7 @@
 """
 rclpy plumbing used by every node: the shutdown idiom, QoS, parameters, messages.
 
-QoS choices (README, "Topics"): commands and observations RELIABLE keep-last 1 (a lockstep loop
+QoS choices (docs/nodes.md): commands and observations RELIABLE keep-last 1 (a lockstep loop
 must not drop a step, and a reliable publisher still reaches best-effort subscribers), per-step
 records RELIABLE keep-last 1000 (a recorder may lag), statistics BEST_EFFORT, metadata and
 checkpoint announcements TRANSIENT_LOCAL so a late subscriber gets the last one. Every subscription
