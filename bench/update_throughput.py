@@ -57,6 +57,7 @@ import numpy as np
 from sspg_ros.config import Config
 from sspg_ros.core.agent import Agent
 from sspg_ros.core.contracts import EnvSpec
+from sspg_ros.core.learner import resolve_device
 from sspg_ros.core.networks import CriticEnsemble
 from sspg_ros.core.replay import Batch, ReplayBuffer
 import torch
@@ -85,11 +86,11 @@ def fill_replay(size: int, seed: int) -> ReplayBuffer:
 class CriticFloor:
     """The bare critic-ensemble TD step: same shapes and optimiser, no SSPG logic."""
 
-    def __init__(self, cfg: Config, seed: int) -> None:
+    def __init__(self, cfg: Config, seed: int, device: torch.device) -> None:
         a = cfg.agent
         gen = torch.Generator().manual_seed(seed)
         self.critic = CriticEnsemble(SPEC.obs_dim, SPEC.action_dim, a.num_critics, cfg.network,
-                                     gen)
+                                     gen).to(device)
         self.target = copy.deepcopy(self.critic).requires_grad_(False)
         self.opt = torch.optim.Adam(self.critic.parameters(), lr=a.critic_lr, betas=(0.9, 0.999),
                                     eps=a.adam_eps, foreach=True)
@@ -111,6 +112,20 @@ class CriticFloor:
             torch._foreach_lerp_(self.target_params, self.critic_params, self.tau)
 
 
+def _batch(
+    replay: ReplayBuffer, rng: np.random.Generator, size: int, device: torch.device
+) -> Batch:
+    """Sample on the CPU and move to ``device``, as ``Learner.sample`` does."""
+    batch = replay.sample(size, rng)
+    return batch if device.type == 'cpu' else Batch(*(x.to(device) for x in batch))
+
+
+def _sync(device: torch.device) -> None:
+    """Wait for queued GPU work, so a time covers it."""
+    if device.type == 'cuda':
+        torch.cuda.synchronize(device)
+
+
 def sspg_updates(agent: Agent, replay: ReplayBuffer, rng: np.random.Generator, count: int,
                  batch_size: int) -> tuple[list[float], list[bool]]:
     """Run ``count`` timed SSPG updates; return seconds per update and actor-step flags."""
@@ -118,8 +133,8 @@ def sspg_updates(agent: Agent, replay: ReplayBuffer, rng: np.random.Generator, c
     for _ in range(count):
         t0 = time.perf_counter()
         update_actor = (agent.num_updates + 1) % ACTOR_EVERY == 0
-        batch = replay.sample(batch_size, rng)
-        agent.update(batch, update_actor)
+        agent.update(_batch(replay, rng, batch_size, agent.device), update_actor)
+        _sync(agent.device)
         times.append(time.perf_counter() - t0)
         actor.append(update_actor)
     return times, actor
@@ -128,10 +143,11 @@ def sspg_updates(agent: Agent, replay: ReplayBuffer, rng: np.random.Generator, c
 def floor_steps(floor: CriticFloor, replay: ReplayBuffer, rng: np.random.Generator, count: int,
                 batch_size: int) -> list[float]:
     """Run ``count`` timed floor steps; return seconds per step."""
-    times = []
+    times, device = [], floor.critic.body.weight[0].device
     for _ in range(count):
         t0 = time.perf_counter()
-        floor.step(replay.sample(batch_size, rng))
+        floor.step(_batch(replay, rng, batch_size, device))
+        _sync(device)
         times.append(time.perf_counter() - t0)
     return times
 
@@ -153,6 +169,7 @@ def main() -> None:
     p.add_argument('--warmup', type=int, default=None, help='untimed updates of each')
     p.add_argument('--threads', type=int, default=2, help='torch.set_num_threads (default 2)')
     p.add_argument('--seed', type=int, default=0, help='seed of replay contents and sampling')
+    p.add_argument('--device', default='cpu', help='learner device: cpu, cuda, cuda:N, auto')
     args = p.parse_args()
     m = args.updates or (30 if args.quick else 200)
     warmup = args.warmup if args.warmup is not None else (ACTOR_EVERY if args.quick else 20)
@@ -163,15 +180,16 @@ def main() -> None:
     cfg = Config()
     bs = cfg.agent.batch_size
     replay = fill_replay(REPLAY_SIZE, args.seed)
-    agent = Agent(cfg, SPEC)
-    floor = CriticFloor(cfg, args.seed + 1)
+    device = resolve_device(args.device)
+    agent = Agent(cfg, SPEC, device)
+    floor = CriticFloor(cfg, args.seed + 1, device)
     rng_s, rng_f = np.random.default_rng(args.seed + 2), np.random.default_rng(args.seed + 2)
     print(f'update_throughput: {SPEC.task} (obs {SPEC.obs_dim}, action {SPEC.action_dim}), '
           f'K = {cfg.agent.num_critics} critics, {cfg.network.arch} {cfg.network.hidden_dim}, '
           f'batch {bs}, actor every {ACTOR_EVERY} critic updates, replay {len(replay)} random')
     print(f'training chain lengths: target {agent.actor.steps.target_length}, '
           f'actor {agent.actor.steps.train_length} (N-hat {agent.actor.steps.mean:.2f})')
-    print(f'torch {torch.__version__}, torch threads {torch.get_num_threads()}, '
+    print(f'device {device}, torch {torch.__version__}, torch threads {torch.get_num_threads()}, '
           f'numpy {np.__version__}, python {platform.python_version()}, '
           f'cpus {os.cpu_count()}, load avg {load0:.2f}')
     if note:
@@ -200,6 +218,7 @@ def main() -> None:
     res: dict[str, Any] = {
         'bench': 'update_throughput', 'task': SPEC.task, 'torch': torch.__version__,
         'torch_threads': torch.get_num_threads(), 'cpus': os.cpu_count(),
+        'device': str(device),
         'load_avg_at_start': load0, 'oversubscribed': bool(note), 'updates': m,
         'warmup': warmup, 'seed': args.seed, 'batch_size': bs,
         'num_critics': cfg.agent.num_critics, 'actor_every': ACTOR_EVERY,
