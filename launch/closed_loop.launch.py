@@ -13,10 +13,19 @@ def generate_launch_description():
     max_steps = LaunchConfiguration('max_steps')
     return LaunchDescription(
         [
-            DeclareLaunchArgument('env', default_value='Hopper-v5'),
-            DeclareLaunchArgument('max_steps', default_value='0'),
-            # empty: the shipped default (Hopper-v5); pass one that matches env
-            DeclareLaunchArgument('checkpoint', default_value=''),
+            DeclareLaunchArgument(
+                'env', default_value='Hopper-v5',
+                description='task id for sim_bridge: a Gymnasium id or dmc:<domain>-<task>',
+            ),
+            DeclareLaunchArgument(
+                'max_steps', default_value='0',
+                description="policy_node's reasoning-step cap; 0: adaptive up to the checkpoint's",
+            ),
+            DeclareLaunchArgument(
+                'checkpoint', default_value='',
+                description="policy checkpoint directory for env's task; empty: the shipped "
+                'Hopper-v5 policy',
+            ),
             Node(
                 package='sspg_ros',
                 executable='sim_bridge',

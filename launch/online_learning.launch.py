@@ -1,10 +1,13 @@
 """
 The online RL loop through ROS alone: sim_bridge, policy_node, recorder and trainer_node.
 
-``ros2 launch sspg_ros online_learning.launch.py bags:=bags/online out:=runs/online``: the recorder
-splits its bag every ``split_s`` seconds, the trainer ingests each closed file, trains with the
-CPU preset and announces every checkpoint, and policy_node (exploration memory, N̂ updated) swaps
-it in between ticks.
+``ros2 launch sspg_ros online_learning.launch.py bags:=bags/online out:=runs/online``. The trainer
+learns from the live ``transition`` topic with the CPU preset and reports its progress on
+``learner_progress``; sim_bridge (lockstep) takes each step only once the learner has run the
+updates the earlier transitions earned, so the update-to-data ratio is the configured one however
+fast either side is. policy_node (exploration memory, N̂ updated; the first ``random_steps``
+actions uniform, as the CLI's warm-up) swaps in every announced policy's weights between ticks.
+The recorder keeps the durable record, split every ``split_s`` seconds.
 """
 
 import os
@@ -18,41 +21,79 @@ from launch_ros.parameter_descriptions import ParameterValue
 
 
 def generate_launch_description():
-    """Declare env, bags, out, split_s, checkpoint; start the four nodes."""
-    env, bags = LaunchConfiguration('env'), LaunchConfiguration('bags')
+    """Declare the arguments; start the four nodes."""
+    arg = LaunchConfiguration
     share = get_package_share_directory('sspg_ros')
     preset = os.path.join(share, 'config', 'cpu.yaml')
     start = os.path.join(share, 'checkpoints', 'inverted_pendulum_sspg')
     return LaunchDescription(
         [
-            DeclareLaunchArgument('env', default_value='InvertedPendulum-v5'),
-            DeclareLaunchArgument('bags', default_value='bags/online'),
-            DeclareLaunchArgument('out', default_value='runs/online'),
-            DeclareLaunchArgument('split_s', default_value='30.0'),
-            # the policy that acts until the first announcement: one for env's task
-            DeclareLaunchArgument('checkpoint', default_value=start),
+            DeclareLaunchArgument(
+                'env', default_value='InvertedPendulum-v5',
+                description='task id for sim_bridge: a Gymnasium id or dmc:<domain>-<task>',
+            ),
+            DeclareLaunchArgument(
+                'bags', default_value='bags/online',
+                description='directory of the recorded bags (the durable record)',
+            ),
+            DeclareLaunchArgument(
+                'out', default_value='runs/online',
+                description="trainer's run directory: resumable checkpoint/ and policies/",
+            ),
+            DeclareLaunchArgument(
+                'split_s', default_value='30.0',
+                description='the recorder starts a new bag file every this many seconds',
+            ),
+            DeclareLaunchArgument(
+                'checkpoint', default_value=start,
+                description="the policy that acts until the first announcement (its network's "
+                "shape must be the preset's); default: the shipped InvertedPendulum one",
+            ),
+            DeclareLaunchArgument(
+                'random_steps', default_value='5000',
+                description="policy_node's uniform-random warm-up actions (the preset's "
+                'train.random_steps)',
+            ),
+            DeclareLaunchArgument(
+                'pacing', default_value='true',
+                description='sim_bridge waits for the learner (false: collect as fast as it can)',
+            ),
+            DeclareLaunchArgument(
+                'checkpoint_every', default_value='200',
+                description='updates between announced policies (how stale the acting one gets)',
+            ),
+            DeclareLaunchArgument(
+                'seed', default_value='0', description='seed of the simulator and the learner',
+            ),
             Node(
                 package='sspg_ros', executable='recorder', name='recorder',
                 parameters=[{
-                    'output': [bags, '/run'],
-                    'max_bag_duration_s': ParameterValue(
-                        LaunchConfiguration('split_s'), value_type=float
-                    ),
+                    'output': [arg('bags'), '/run'],
+                    'max_bag_duration_s': ParameterValue(arg('split_s'), value_type=float),
                 }],
             ),
             Node(
                 package='sspg_ros', executable='trainer_node', name='trainer_node',
                 parameters=[{
-                    'watch_dir': bags, 'out': LaunchConfiguration('out'), 'config': preset,
+                    'live': True, 'out': arg('out'), 'config': preset,
+                    'seed': ParameterValue(arg('seed'), value_type=int),
+                    'checkpoint_every': ParameterValue(arg('checkpoint_every'), value_type=int),
                 }],
             ),
             Node(
                 package='sspg_ros', executable='policy_node', name='policy_node',
-                parameters=[{'mode': 'explore', 'checkpoint': LaunchConfiguration('checkpoint')}],
+                parameters=[{
+                    'mode': 'explore', 'checkpoint': arg('checkpoint'),
+                    'random_steps': ParameterValue(arg('random_steps'), value_type=int),
+                }],
             ),
             Node(
                 package='sspg_ros', executable='sim_bridge', name='sim_bridge',
-                parameters=[{'env': env, 'wait_for_subscribers': 1}],
+                parameters=[{
+                    'env': arg('env'), 'wait_for_subscribers': 2,
+                    'seed': ParameterValue(arg('seed'), value_type=int),
+                    'pacing': ParameterValue(arg('pacing'), value_type=bool),
+                }],
             ),
         ]
     )

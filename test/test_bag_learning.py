@@ -5,6 +5,7 @@ Improvement, exact resume, and every kind of bad bag: truncated, corrupted, wron
 topic, gaps, non-finite values, another task.
 """
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -161,6 +162,24 @@ def test_bag_files_listing(tmp_path):
     write_foreign_bag(tmp_path / 'b' / 'b_0.mcap', data[:10])
     got, summary, _ = read_transitions([tmp_path / 'b'])
     assert [t.step for t in got] == [t.step for t in data] and summary.missing == 0
+
+
+def test_a_trainer_counts_gaps_across_split_files(tmp_path):
+    env, data = _random_transitions('InvertedPendulum-v5', 60)
+    split = next(i for i in range(1, 60) if data[i].step > 2)  # a file starts mid-episode
+    write_foreign_bag(tmp_path / 'b' / 'b_0.mcap', data[:split])
+    write_foreign_bag(tmp_path / 'b' / 'b_1.mcap', data[split:])
+    feed = BagFeed(_cfg(), tmp_path / 'run', log=lambda _: None)
+    for f in ('b_0.mcap', 'b_1.mcap'):
+        feed.ingest(tmp_path / 'b' / f, fallback=env.spec)
+    assert feed.summary.transitions == 60 and feed.summary.missing == 0
+    feed.save()
+    # a restarted trainer goes on from the last record it read: one lost record is one
+    skipped = dataclasses.replace(data[-1], step=data[-1].step + 2)
+    write_foreign_bag(tmp_path / 'b' / 'b_2.mcap', [skipped])
+    again = BagFeed(_cfg(), tmp_path / 'run', log=lambda _: None)
+    again.ingest(tmp_path / 'b' / 'b_2.mcap')
+    assert again.summary.missing == 1
     with pytest.raises(ValueError, match='no such file'):
         read_transitions([Path(tmp_path / 'nope')])
 

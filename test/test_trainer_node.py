@@ -156,6 +156,7 @@ def test_n_hat_reaches_the_learner_with_the_recorded_experience(
     assert files and not still_open
     feed = BagFeed(cfg, tmp_path / 'learner', log=lambda _: None)
     assert sum(feed.ingest(f) for f in files) == total
+    assert len(files) >= 2 and feed.summary.missing == 0  # episodes continue across split files
     steps = [transition.decode(m.layout.dim, m.data).reasoning_steps for m in live]
     assert all(k >= 2 for k in steps)  # adaptive exploration decisions: k >= min_steps
     assert feed.learner.steps.mean == node_n_hat != cfg.reasoning.initial_steps

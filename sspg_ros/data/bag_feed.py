@@ -21,6 +21,7 @@ from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.learner import Learner
 from sspg_ros.data.bag import rosbag2
 from sspg_ros.data.bag.reader import BagError, BagFile, iter_file, open_file, ReadSummary
+from sspg_ros.data.transition import Transition
 
 SUMMARY_COUNTS = (
     'transitions', 'missing', 'repeated', 'undecodable', 'non_finite', 'wrong_size',
@@ -56,6 +57,9 @@ class BagFeed:
         self.keep, self.learning_starts, self.device = keep_policies, learning_starts, device
         self.learner: Learner | None = None
         self.ingested: dict[str, int] = {}  # file -> transitions taken from it
+        # per bag directory, the last record read: a split file continues its predecessor's
+        # episode, so gaps and repeats are judged across files (rosbag2 splits mid-episode)
+        self.last: dict[str, list[tuple[int, int, bool]]] = {}
         self.summary = ReadSummary()
         self.out.mkdir(parents=True, exist_ok=True)
         if (self.ckpt / 'meta.json').exists():
@@ -63,6 +67,9 @@ class BagFeed:
                 self.ckpt, cfg, learning_starts=learning_starts, device=device
             )
             self.ingested = dict(meta['bag_trainer']['ingested'])
+            self.last = {
+                k: [tuple(v)] for k, v in meta['bag_trainer'].get('last', {}).items()
+            }
             lr = self.learner
             log(
                 f'resumed {self.ckpt}: {len(lr.replay)} transitions from {len(self.ingested)} '
@@ -89,7 +96,9 @@ class BagFeed:
         spec = self._spec_for(bag, fallback)
         read = ReadSummary()
         rows = []
-        for t in iter_file(bag, read):
+        last = self.last.setdefault(str(Path(path).resolve().parent), [])
+        cursor = list(last)  # moved on only once the whole file is read
+        for t in iter_file(bag, read, cursor):
             if len(t.observation) != spec.obs_dim or len(t.action) != spec.action_dim:
                 read.wrong_size += 1
                 continue
@@ -110,8 +119,37 @@ class BagFeed:
                 f"them): N̂ falls back to the learner's own for those ({lr.steps.mean:.3f})"
             )
         self._merge(read)
+        last[:] = cursor
         self.ingested[key] = len(rows)
         return len(rows)
+
+    def add_live(self, t: Transition, spec: EnvSpec, where: str) -> None:
+        """
+        Add one transition received live (trainer_node's ``live`` mode), building the learner.
+
+        Raises BagError naming ``where`` for a record of another task or other sizes.
+        """
+        mine = self.spec or spec
+        if (spec.task, spec.obs_dim, spec.action_high) != (
+            mine.task, mine.obs_dim, mine.action_high
+        ):
+            raise BagError(
+                f'{where}: record of task {spec.task}, but this trainer learns {mine.task}'
+            )
+        if len(t.observation) != mine.obs_dim or len(t.action) != mine.action_dim:
+            raise BagError(
+                f'{where}: record with observation size {len(t.observation)} and action size '
+                f'{len(t.action)}; {mine.task} has {mine.obs_dim} and {mine.action_dim}'
+            )
+        if self.learner is None:
+            self.learner = Learner(
+                self.cfg, spec, learning_starts=self.learning_starts, device=self.device
+            )
+        self.learner.add(
+            t.observation, t.action, t.reward, t.next_observation, t.terminated, t.truncated,
+            t.reasoning_steps,
+        )
+        self.summary.transitions += 1
 
     def _spec_for(self, bag: BagFile, fallback: EnvSpec | None) -> EnvSpec:
         if bag.environment is not None:
@@ -146,7 +184,8 @@ class BagFeed:
     def save(self) -> Path:
         """Write the resumable checkpoint and a fresh policy export; return the export."""
         assert self.learner is not None
-        self.learner.save(self.ckpt, {'bag_trainer': {'ingested': self.ingested}})
+        last = {k: list(v[0]) for k, v in self.last.items() if v}
+        self.learner.save(self.ckpt, {'bag_trainer': {'ingested': self.ingested, 'last': last}})
         policies = self.out / 'policies'
         policies.mkdir(exist_ok=True)
         dst = export_policy(self.ckpt, policies / f'policy_{self.learner.num_updates:08d}')

@@ -17,6 +17,7 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -24,6 +25,7 @@ from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sspg_ros.core.actor import Actor
 from sspg_ros.core.checkpoint import CheckpointError, load_actor
+from sspg_ros.core.contracts import ActInfo
 from sspg_ros.data import transition
 from sspg_ros.deploy import (
     Budget,
@@ -101,6 +103,13 @@ class PolicyNode(Node):
         threads = self._declare(
             'torch_threads', 1, 'torch intra-op threads', read_only=True, int_range=(1, 64)
         )
+        self.warmup_left = self._declare(
+            'random_steps', 0,
+            'explore mode: answer the first this many observations with uniform random actions '
+            "(the CLI's warm-up, spec 4.5): no reasoning; N̂ and the memories stay as they are",
+            read_only=True, int_range=(0, 1 << 40),
+        )
+        self.warmup_rng: np.random.Generator | None = None
         spin_ms = self._declare(
             'spin_ms', 0.0, spin_ms_descriptor_text('observation'),
             read_only=True, float_range=(0.0, 1000.0), dynamic_typing=True,
@@ -300,7 +309,14 @@ class PolicyNode(Node):
             if tag is not None and self.last_tag is not None and tag <= self.last_tag:
                 self.stats.stale += 1
             self.last_tag = tag if tag is not None else self.last_tag
-            action, info = actor.act(obs, self.mode, **budget.act_kwargs(t0))
+            if self.warmup_left > 0 and self.mode == 'explore':
+                self.warmup_left -= 1
+                if self.warmup_rng is None:  # seeded as the CLI's warm-up generator
+                    self.warmup_rng = np.random.default_rng(actor.cfg.train.seed + 3)
+                action = actor.random_action(self.warmup_rng)
+                info = ActInfo(0, float('nan'), 'random')
+            else:
+                action, info = actor.act(obs, self.mode, **budget.act_kwargs(t0))
             n_hat = actor.steps.mean
         if not transition.finite(action.tolist()):
             self.stats.rejected += 1

@@ -24,6 +24,7 @@ from rclpy.qos import QoSProfile
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rosgraph_msgs.msg import Clock
 from sspg_ros.data import transition
+from sspg_ros.data.pacing import parse_progress, UnpaidWindow
 from sspg_ros.envs import make_env
 from sspg_ros.envs.stepper import EnvStepper, StepOutcome
 from sspg_ros.ros.common import (
@@ -122,6 +123,34 @@ class SimBridge(Node):
                 dynamic_typing=True,
             ),
         ).value
+        pacing = p(
+            'pacing',
+            True,
+            descriptor(
+                "lockstep: once a trainer publishes 'learner_progress', take each step only when "
+                'the learner has run the updates the earlier transitions earned (false: never '
+                'wait, for pure data collection)',
+                read_only=True,
+            ),
+        ).value
+        max_ahead = p(
+            'pacing_max_ahead',
+            0,
+            descriptor(
+                "transitions the simulator may run ahead of the learner (0: the CLI's order)",
+                read_only=True,
+                int_range=(0, 1_000_000),
+            ),
+        ).value
+        self.pacing_timeout = p(
+            'pacing_timeout_s',
+            30.0,
+            descriptor(
+                'stop waiting for a learner that has not reported for this long (logged)',
+                float_range=(0.1, 1e6),
+                dynamic_typing=True,
+            ),
+        ).value
         if self.mode not in ('lockstep', 'realtime'):
             raise ValueError(f"parameter mode={self.mode!r}: expected 'lockstep' or 'realtime'")
         self.sim = EnvStepper(make_env(env_id, limit), seed)
@@ -151,6 +180,15 @@ class SimBridge(Node):
         # one lock serialises the action thread (below) with the timers and the reset service
         self.lock = threading.Lock()
         self.create_service(Trigger, '~/reset', self.on_reset, callback_group=group)
+        # pacing by the learner (sspg_ros.data.pacing); engaged by the first progress record
+        self.pacing, self.window = pacing, UnpaidWindow(max_ahead)
+        self.learner: dict[str, float] = {}
+        self.held_since: float | None = None  # the next observation waits for the learner
+        self.learner_wait_s = 0.0
+        self.progress_sub = self.create_subscription(
+            Float64MultiArray, 'learner_progress', self.on_progress, LATCHED_QOS,
+            callback_group=group,
+        )
         self.latest: list[float] | None = None
         self.latest_steps = 0  # reasoning steps of the decision behind `latest` (realtime)
         self.waiting_since: float | None = None
@@ -198,9 +236,14 @@ class SimBridge(Node):
         self.steps += 1
         done = out.episode_return is not None
         last = done and self.episodes and len(self.returns) + 1 >= self.episodes
+        if self.learner:
+            self.window.sent((out.transition.episode, out.transition.step))
         if not last:  # the next observation first: the policy reasons while the rest goes out
             if self.mode == 'lockstep':
-                self.publish_observation()
+                if self.pacing and self.learner and self.window.must_wait():
+                    self.held_since = time.perf_counter()  # on_progress publishes it
+                else:
+                    self.publish_observation()
             else:
                 self.obs_pub.publish(
                     array_msg(self.sim.obs, transition.tag(self.sim.episode, self.sim.step))
@@ -234,6 +277,26 @@ class SimBridge(Node):
             )
 
     @_locked
+    def on_progress(self, msg: Float64MultiArray) -> None:
+        """Drop what the learner has paid for; release a held observation."""
+        fields = parse_progress([d.label for d in msg.layout.dim], msg.data)
+        if fields is None:
+            self.warn('progress', "topic 'learner_progress': not a learner_progress record")
+            return
+        self.learner = fields
+        if fields['paid_step'] >= 0:
+            self.window.paid((int(fields['paid_episode']), int(fields['paid_step'])))
+        if self.held_since is not None and not self.window.must_wait():
+            self.release()
+
+    def release(self) -> None:
+        """Publish the observation that waited for the learner."""
+        assert self.held_since is not None
+        self.learner_wait_s += time.perf_counter() - self.held_since
+        self.held_since = None
+        self.publish_observation()
+
+    @_locked
     def lockstep_tick(self) -> None:
         """Start once a policy is connected; hold the safe action when one is late."""
         if not self.started:
@@ -245,6 +308,18 @@ class SimBridge(Node):
             ):
                 self.started, self.t0 = True, time.perf_counter()
                 self.publish_observation()
+            return
+        if self.held_since is not None:
+            gone = self.progress_sub.get_publisher_count() == 0
+            if gone or time.perf_counter() - self.held_since > self.pacing_timeout:
+                self.get_logger().warn(
+                    'the learner ' + ('left' if gone else
+                                      f'did not report for {self.pacing_timeout:.1f} s')
+                    + f'; going on without it ({self.window.outstanding} transitions unpaid)'
+                )
+                self.window.clear()
+                self.learner = {} if gone else self.learner
+                self.release()
             return
         if self.waiting_since is None:
             return
@@ -293,6 +368,7 @@ class SimBridge(Node):
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """End the current episode without a transition and start a new one."""
         self.sim.restart_episode()
+        self.held_since = None  # the new episode's observation goes out now
         if self.started and self.mode == 'lockstep':
             self.publish_observation()
         response.success, response.message = True, f'episode {self.sim.episode} started'
@@ -343,6 +419,16 @@ class SimBridge(Node):
                             'rejected': c.rejected,
                             'stale': self.stale,
                             'foreign_types': wrong,
+                            'paced': bool(
+                                self.pacing and self.learner and self.mode == 'lockstep'
+                            ),
+                            'learner_wait_s': f'{self.learner_wait_s:.3f}',
+                            'unpaid': self.window.outstanding,
+                            'learner_updates': int(self.learner.get('updates', 0)),
+                            'learner_ratio': (
+                                f"{self.learner['updates'] / self.learner['earned']:.4f}"
+                                if self.learner.get('earned') else 'nan'
+                            ),
                         },
                         hardware_id=self.sim.env.spec.task,
                     )

@@ -12,17 +12,29 @@ logged with the reason, counted, and skipped; the node stays up. The learner is 
 
 from __future__ import annotations
 
+import json
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import rclpy
 from rclpy.duration import Duration
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from sspg_ros.config import Config, load_config, sac_config
-from sspg_ros.data.bag_feed import BagFeed, closed_files
+from sspg_ros.data import transition
+from sspg_ros.data.bag_feed import BagFeed, closed_files, spec_from_environment
+from sspg_ros.data.pacing import PaidTracker
 from sspg_ros.envs import make_env
 from sspg_ros.errors import SspgError
-from sspg_ros.ros.common import descriptor, diagnostics, LATCHED_QOS, run_node, status
-from std_msgs.msg import String
+from sspg_ros.ros.common import (
+    descriptor,
+    diagnostics,
+    labelled_msg,
+    LATCHED_QOS,
+    RECORD_QOS,
+    run_node,
+    status,
+)
+from std_msgs.msg import Float64MultiArray, String
 import torch
 
 
@@ -37,6 +49,10 @@ class TrainerNode(Node):
         self.bags = [b for b in self.bags if b]
         self.watch = p('watch_dir', '', descriptor(
             'continuous mode: ingest each .mcap file below this directory once it is closed',
+            read_only=True)).value
+        self.live = p('live', False, descriptor(
+            "continuous mode: learn from the live 'transition' topic as it is published, and "
+            "report progress on 'learner_progress' (sim_bridge paces itself by it)",
             read_only=True)).value
         out = p('out', 'runs/trainer', descriptor(
             'run directory: resumable checkpoint/ and announced policies/', read_only=True)).value
@@ -79,7 +95,9 @@ class TrainerNode(Node):
             self.fallback = sim.spec
             sim.close()
         self.earn_from = 0  # one-shot: every transition of the finished bags earns updates
-        if self.watch:  # online: updates start after learning_starts transitions, as in the CLI
+        if self.live and self.watch:
+            raise SspgError('parameters live and watch_dir: choose one source of experience')
+        if self.watch or self.live:  # online: updates start after learning_starts, as the CLI
             self.earn_from = (
                 cfg.train.learning_starts if self.learning_starts < 0 else self.learning_starts
             )
@@ -91,10 +109,23 @@ class TrainerNode(Node):
         self.done = False
         self.pub = self.create_publisher(String, 'checkpoint', LATCHED_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        if not self.bags and not self.watch:
-            self.get_logger().warn('neither bags nor watch_dir is set: nothing to train on')
-        self.scan()
-        self.create_timer(1.0, self.scan)
+        self.paid = PaidTracker()
+        self.progress_pub = self.create_publisher(
+            Float64MultiArray, 'learner_progress', LATCHED_QOS
+        )
+        self.rejected_live = 0
+        if self.live:
+            self.live_spec = None
+            self.create_subscription(String, 'environment', self.on_environment, LATCHED_QOS)
+            self.create_subscription(
+                Float64MultiArray, 'transition', self.on_transition, RECORD_QOS
+            )
+            self.publish_progress()
+        elif not self.bags and not self.watch:
+            self.get_logger().warn('none of bags, watch_dir, live is set: nothing to train on')
+        if not self.live:
+            self.scan()
+            self.create_timer(1.0, self.scan)
         self.create_timer(0.002, self.train)
         self.create_timer(1.0, self.publish_diagnostics)
 
@@ -138,11 +169,46 @@ class TrainerNode(Node):
                 f'{self.feed.summary.text()}'
             )
 
+    # ----- live mode -----
+
+    def on_environment(self, msg: String) -> None:
+        """Take the task from sim_bridge's latched environment record."""
+        try:
+            self.live_spec = spec_from_environment(json.loads(msg.data), "topic 'environment'")
+        except (SspgError, ValueError) as e:
+            self.get_logger().error(f'{e}', throttle_duration_sec=5.0)
+
+    def on_transition(self, msg: Float64MultiArray) -> None:
+        """Add a live transition to the learner and report what is paid for."""
+        spec = self.live_spec or self.fallback
+        try:
+            t = transition.decode(msg.layout.dim, msg.data)
+            if spec is None:
+                raise SspgError('no environment record yet (and no env parameter): dropped')
+            self.feed.add_live(t, spec, "topic 'transition'")
+        except SspgError as e:
+            self.rejected_live += 1
+            self.get_logger().error(f"topic 'transition': {e}", throttle_duration_sec=5.0)
+            return
+        lr = self.feed.learner
+        assert lr is not None
+        self.paid.received((t.episode, t.step), lr.num_updates + lr.schedule.budget)
+        if self.paid.advance(lr.num_updates):
+            self.publish_progress()
+
+    def publish_progress(self) -> None:
+        """Latched learner_progress: transitions in, updates run and earned, the paid tag."""
+        lr = self.feed.learner
+        n, u, b = (
+            (lr.schedule.transitions, lr.num_updates, lr.schedule.budget) if lr else (0, 0, 0)
+        )
+        self.progress_pub.publish(labelled_msg(*self.paid.record(n, u, u + b)))
+
     # ----- training -----
 
     def train(self) -> None:
         """Run one slice of updates; checkpoint, announce, and finish one-shot runs."""
-        one_shot = not self.watch
+        one_shot = not self.watch and not self.live
         if self.done:
             return
         lr = self.feed.learner
@@ -170,6 +236,8 @@ class TrainerNode(Node):
             self.done = True
             return
         self.since_save += ran
+        if self.live and self.paid.advance(lr.num_updates):
+            self.publish_progress()
         if self.since_save >= self.every or (ran and lr.schedule.budget == 0):
             self.save()
         if one_shot and lr.schedule.budget == 0:
@@ -214,6 +282,9 @@ class TrainerNode(Node):
             'budget': lr.schedule.budget if lr else 0,
             'replay': len(lr.replay) if lr else 0,
             'n_hat': repr(lr.steps.mean) if lr else 'nan',
+            'ratio': f'{lr.num_updates / max(1, lr.num_updates + lr.schedule.budget):.4f}'
+            if lr else 'nan',
+            'rejected_live': self.rejected_live,
             'device': str(lr.device) if lr else '',
             'files_ingested': len(self.feed.ingested),
             'files_refused': len(self.refused),

@@ -13,6 +13,7 @@ timers) stays on the normal executor. The wait set is the one rclpy's executor i
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from typing import Any, Callable
@@ -34,11 +35,15 @@ class FastSubscription:
         spin_s: float = 0.0,
         **kwargs: Any,
     ) -> None:
+        # The process's own ROS arguments minus node-name remaps: under `ros2 launch`
+        # (`-r __node:=<name>`) the helper would otherwise take the node's name too.
         self.helper = Node(
             f'{node.get_name()}_control',
             namespace=node.get_namespace(),
             context=node.context,
             start_parameter_services=False,
+            cli_args=helper_arguments(sys.argv),
+            use_global_arguments=False,
         )
         self.context = node.context
         self.sub = self.helper.create_subscription(msg_type, topic, lambda _: None, qos, **kwargs)
@@ -103,6 +108,37 @@ class FastSubscription:
         self.guard.trigger()
         self.thread.join(timeout=5)
         self.helper.destroy_node()
+
+
+_PROCESS_WIDE_WITH_VALUE = ('--log-level', '--log-config-file', '-e', '--enclave')
+
+
+def helper_arguments(argv: list[str]) -> list[str]:
+    """
+    Return the ROS arguments in ``argv`` without the remaps of the node's name (``__node``).
+
+    Topic remaps, parameters and the namespace still reach the helper node.
+    """
+    out, inside, i = [], False, 0
+    while i < len(argv):
+        a = argv[i]
+        if a == '--ros-args':
+            inside = True
+        elif a == '--':
+            inside = False
+        elif inside and a in ('-r', '--remap') and i + 1 < len(argv):
+            rule = argv[i + 1]
+            if rule.split(':=')[0].rpartition(':')[2] not in ('__node', '__name'):
+                out += [a, rule]
+            i += 2
+            continue
+        elif inside and a in _PROCESS_WIDE_WITH_VALUE:  # logging and enclave: the context's
+            i += 2
+            continue
+        elif inside and not a.startswith(('--enable-', '--disable-')):
+            out.append(a)
+        i += 1
+    return ['--ros-args', *out] if out else []
 
 
 def spin_ms_descriptor_text(topic: str) -> str:
