@@ -373,3 +373,22 @@ def test_a_swap_replaces_the_weights_and_keeps_memories_and_n_hat(
     probe.wait_for(lambda: policy_status().get('actions') == '45', 30, 'diagnostics of 45')
     assert policy_status()['n_hat'] == repr(reference.steps.mean) != repr(9.5)
     assert policy_status()['memory_generation'] == '1'
+
+
+def test_node_names_stay_unique_under_a_node_name_remap(install, domain, probe, procs, tmp_path):
+    """`ros2 launch` passes -r __node:=<name>: the control helpers must not take that name too."""
+    returns = probe.subscribe(Float64, 'episode_return', rclpy.qos.QoSProfile(depth=100))
+    pol = Process(install, 'policy_node', {'checkpoint': str(shipped_checkpoint(install))},
+                  domain, tmp_path, extra=['-r', '__node:=my_policy', '-r', 'action:=cmd'])
+    sim = Process(install, 'sim_bridge', {'env': TASK, 'episodes': 1, 'seed': 1},
+                  domain, tmp_path, extra=['-r', '__node:=my_sim', '-r', 'action:=cmd'])
+    procs += [pol, sim]
+    want = {'my_policy', 'my_policy_control', 'my_sim', 'my_sim_control'}
+    probe.wait_for(lambda: want <= set(probe.node.get_node_names()), 120, f'the nodes {want}')
+    names = [n for n in probe.node.get_node_names() if n.startswith('my_')]
+    assert sorted(names) == sorted(want), names
+    # the topic remap still reaches the control subscription: the loop runs on /cmd
+    probe.wait_for(lambda: returns, 120, 'an episode over the remapped action topic')
+    assert sim.wait(60) == 0, sim.output()
+    for p in (pol, sim):
+        assert 'already registered' not in p.output() and 'share an exact name' not in p.output()

@@ -18,8 +18,9 @@ from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.core.learner import Learner
 from sspg_ros.data import transition
 from sspg_ros.data.bag_feed import BagFeed, closed_files
+from sspg_ros.data.pacing import PaidTracker, parse_progress
 from sspg_ros.envs import make_env
-from sspg_ros.ros.common import LATCHED_QOS
+from sspg_ros.ros.common import labelled_msg, LATCHED_QOS
 from std_msgs.msg import Float64, Float64MultiArray, Int32, String
 from test_bag_learning import _random_transitions, write_foreign_bag
 
@@ -161,3 +162,81 @@ def test_n_hat_reaches_the_learner_with_the_recorded_experience(
     assert all(k >= 2 for k in steps)  # adaptive exploration decisions: k >= min_steps
     assert feed.learner.steps.mean == node_n_hat != cfg.reasoning.initial_steps
     assert feed.learner.steps.train_length == math.ceil(node_n_hat)
+
+
+def _status(diags, name):
+    for arr in diags[::-1]:
+        for s in arr.status:
+            if s.name == name:
+                return {kv.key: kv.value for kv in s.values}
+    return {}
+
+
+def test_sim_bridge_waits_for_the_learner_and_not_without_pacing(
+    install, domain, probe, procs, tmp_path
+):
+    """The probe plays a deliberately slow learner: the simulator steps only as it pays."""
+    records = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
+    diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=100))
+    progress = probe.node.create_publisher(Float64MultiArray, 'learner_progress', LATCHED_QOS)
+    tracker = PaidTracker()
+
+    def report(n):
+        progress.publish(labelled_msg(*tracker.record(n, n, n)))
+
+    report(0)
+    procs.append(Process(install, 'policy_node', {'checkpoint': _ip(install)}, domain, tmp_path))
+    sim = Process(install, 'sim_bridge', {'env': TASK, 'seed': 2, 'wait_for_subscribers': 1},
+                  domain, tmp_path)
+    procs.append(sim)
+    probe.wait_for(lambda: len(records) == 1, 120, 'the first transition')
+    # unpaid, it holds: two diagnostics later it still has taken one step
+    probe.wait_for(lambda: _status(diags, 'sim_bridge: simulation').get('unpaid') == '1', 30,
+                   'sim_bridge reporting one unpaid transition')
+    seen = len(diags)
+    probe.wait_for(lambda: len(diags) >= seen + 2, 30, 'two more diagnostics')
+    assert len(records) == 1 and _status(diags, 'sim_bridge: simulation')['paced'] == 'True'
+    for i in range(1, 20):  # each payment releases exactly one more step
+        t = transition.decode(records[-1].layout.dim, records[-1].data)
+        tracker.received((t.episode, t.step), i)
+        tracker.advance(i)
+        report(i)
+        probe.wait_for(lambda: len(records) == i + 1, 30, f'step {i + 1} after payment {i}')
+    assert float(_status(diags, 'sim_bridge: simulation').get('learner_wait_s', '0')) >= 0.0
+    sim.stop()
+    # without pacing the same unpaying learner does not hold it
+    records.clear()
+    procs.append(Process(install, 'sim_bridge', {'env': TASK, 'seed': 2, 'pacing': False,
+                                                 'wait_for_subscribers': 1}, domain, tmp_path))
+    probe.wait_for(lambda: len(records) >= 200, 120, '200 transitions without pacing')
+
+
+def test_live_trainer_sets_the_pace_and_holds_the_ratio(install, domain, probe, procs, tmp_path):
+    """The online loop in miniature: updates / earned stays >= 0.9 at every report."""
+    reports = probe.subscribe(Float64MultiArray, 'learner_progress',
+                              rclpy.qos.QoSProfile(depth=10000))
+    live = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
+    diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=100))
+    starts = 300
+    trainer = Process(install, 'trainer_node',
+                      {'live': True, 'out': str(tmp_path / 'run'), 'config': _preset(install),
+                       'learning_starts': starts, 'checkpoint_every': 100}, domain, tmp_path)
+    procs.append(trainer)
+    procs.append(Process(install, 'policy_node',
+                         {'mode': 'explore', 'checkpoint': _ip(install), 'random_steps': 200},
+                         domain, tmp_path))
+    probe.wait_for(lambda: probe.node.count_subscribers('/transition') >= 2, 120, 'the trainer')
+    procs.append(Process(install, 'sim_bridge', {'env': TASK, 'seed': 3,
+                                                 'wait_for_subscribers': 2}, domain, tmp_path))
+    probe.wait_for(lambda: len(live) >= starts + 300, 240, f'{starts + 300} transitions')
+    fields = [parse_progress([d.label for d in m.layout.dim], m.data) for m in list(reports)]
+    after = [f for f in fields if f['transitions'] > starts + 10]
+    assert after and all(f['updates'] >= 0.9 * f['earned'] for f in after)
+    assert max(f['updates'] for f in after) >= 250
+    # the simulator is never more than one transition ahead of what the learner paid for
+    last = fields[-1]
+    assert len(live) <= last['transitions'] + 2
+    sim = _status(diags, 'sim_bridge: simulation')
+    assert sim.get('paced') == 'True' and float(sim['learner_wait_s']) > 0.0
+    probe.wait_for(lambda: float(_status(diags, 'trainer_node: trainer').get('ratio', 0)) >= 0.9,
+                   30, 'the trainer to report its ratio')

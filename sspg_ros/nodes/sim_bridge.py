@@ -303,7 +303,7 @@ class SimBridge(Node):
             recorder = self.transition_pub.get_subscription_count() >= self.wait_for_subscribers
             if (
                 self.obs_pub.get_subscription_count()
-                and self.count_publishers('action')
+                and self.actions.sub.get_publisher_count()  # the remapped topic's
                 and recorder
             ):
                 self.started, self.t0 = True, time.perf_counter()
