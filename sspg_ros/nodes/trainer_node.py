@@ -193,7 +193,9 @@ class TrainerNode(Node):
         lr = self.feed.learner
         assert lr is not None
         self.paid.received((t.episode, t.step), lr.num_updates + lr.schedule.budget)
-        if self.paid.advance(lr.num_updates):
+        if lr.schedule.budget:  # run what it earned now: the simulator is waiting for it
+            self.train()
+        elif self.paid.advance(lr.num_updates):
             self.publish_progress()
 
     def publish_progress(self) -> None:
@@ -238,7 +240,9 @@ class TrainerNode(Node):
         self.since_save += ran
         if self.live and self.paid.advance(lr.num_updates):
             self.publish_progress()
-        if self.since_save >= self.every or (ran and lr.schedule.budget == 0):
+        # caught up with the bags: save; live, every transition is caught up with: on the count
+        caught_up = ran and lr.schedule.budget == 0 and not self.live
+        if self.since_save >= self.every or caught_up:
             self.save()
         if one_shot and lr.schedule.budget == 0:
             if self.since_save:
