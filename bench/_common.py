@@ -17,6 +17,7 @@ def oversubscription_note(threads: int, load: float) -> str | None:
 
 # The process harness lives with the tests (test/harness.py); the benchmarks reuse it.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
+os.environ.setdefault('SSPG_DOMAINS', '101,100')  # domains 101-200: never a test's
 from harness import colcon_install, next_domain, Probe, Process, ros_env  # noqa: E402,I100
 
 __all__ = ['colcon_install', 'next_domain', 'oversubscription_note', 'Probe', 'Process', 'ros_env']

@@ -27,6 +27,9 @@ from rclpy.node import Node
 REPO = Path(__file__).resolve().parents[1]
 VENV = Path(sys.prefix)  # the environment running the tests, e.g. the project's .venv
 SITE = f'python{sys.version_info.major}.{sys.version_info.minor}'
+# ROS domain ids: the tests take theirs from 1-100, the benchmarks (bench/_common.py) from
+# 101-200, so a benchmark and a test run side by side never share a graph.
+_FIRST, _COUNT = (int(x) for x in os.environ.get('SSPG_DOMAINS', '1,100').split(','))
 _domains = itertools.count(int(os.environ.get('SSPG_TEST_DOMAIN_BASE', '60')) + os.getpid() % 20)
 
 
@@ -73,7 +76,7 @@ def ros_env(prefix: Path, domain: int) -> dict[str, str]:
 
 def next_domain() -> int:
     """Return a ROS domain id for one test."""
-    return 1 + next(_domains) % 100
+    return _FIRST + next(_domains) % _COUNT
 
 
 class Process:

@@ -9,6 +9,7 @@ loop through ROS alone: sim_bridge + policy_node + recorder + trainer_node.
 import json
 import math
 import signal
+from types import SimpleNamespace
 
 from diagnostic_msgs.msg import DiagnosticArray
 from harness import Process
@@ -21,6 +22,7 @@ from sspg_ros.data.bag_feed import BagFeed, closed_files
 from sspg_ros.data.pacing import PaidTracker, parse_progress
 from sspg_ros.envs import make_env
 from sspg_ros.ros.common import labelled_msg, LATCHED_QOS
+from sspg_ros.training import evaluate, Trainer
 from std_msgs.msg import Float64, Float64MultiArray, Int32, String
 from test_bag_learning import _random_transitions, write_foreign_bag
 
@@ -240,3 +242,44 @@ def test_live_trainer_sets_the_pace_and_holds_the_ratio(install, domain, probe, 
     assert sim.get('paced') == 'True' and float(sim['learner_wait_s']) > 0.0
     probe.wait_for(lambda: float(_status(diags, 'trainer_node: trainer').get('ratio', 0)) >= 0.9,
                    30, 'the trainer to report its ratio')
+
+
+def test_online_loop_learns_a_bandit_as_the_cli_does(install, domain, probe, procs, tmp_path):
+    """The shorter form of bench/online_vs_cli.py: 1000 steps of a positional bandit both ways."""
+    bandit = 'bandit-3goal-2d'
+    preset = str(install / 'share' / 'sspg_ros' / 'config' / 'bandit.yaml')
+    cfg = load_config(preset)
+    cli = Trainer(cfg, tmp_path / 'cli', resume=False, log=lambda _: None)
+    cli.run(progress=False)
+    start = Learner(cfg, make_env(bandit).spec).save(tmp_path / 'untrained')
+    announced = probe.subscribe(String, 'checkpoint', LATCHED_QOS)
+    reports = probe.subscribe(Float64MultiArray, 'learner_progress',
+                              rclpy.qos.QoSProfile(depth=10000))
+    procs.append(Process(install, 'trainer_node',
+                         {'live': True, 'out': str(tmp_path / 'online'), 'config': preset,
+                          'checkpoint_every': 100}, domain, tmp_path))
+    procs.append(Process(install, 'policy_node',
+                         {'mode': 'explore', 'checkpoint': str(start),
+                          'random_steps': cfg.train.random_steps}, domain, tmp_path))
+    probe.wait_for(lambda: probe.node.count_subscribers('/transition') >= 1, 120, 'the trainer')
+    sim = Process(install, 'sim_bridge', {'env': bandit, 'seed': cfg.train.seed,
+                                          'episodes': cfg.train.total_steps,
+                                          'wait_for_subscribers': 1}, domain, tmp_path)
+    procs.append(sim)
+    assert sim.wait(300) == 0, sim.output()
+
+    def last():
+        return parse_progress([d.label for d in reports[-1].layout.dim], reports[-1].data)
+
+    want = cfg.train.total_steps - cfg.train.learning_starts + 1  # as the CLI counts them
+    probe.wait_for(lambda: reports and last()['updates'] == want, 60, f'{want} updates')
+    assert last()['earned'] == want and cli.agent.num_updates == want
+    probe.wait_for(lambda: announced and announced[-1].data.endswith('policy_00000900'), 60,
+                   'the policy of 900 updates')
+    env = make_env(bandit)
+    env.reset(seed=7)
+    online, _ = load_actor(announced[-1].data)
+    got, _, _ = evaluate(SimpleNamespace(actor=online), env, 400)
+    ref, _, _ = evaluate(cli.agent, env, 400)
+    # reward is -distance to the nearest goal: about -0.48 for uniform actions
+    assert got > -0.35 and got >= ref - 0.05, (got, ref)

@@ -141,8 +141,8 @@ class Learner:
             s.budget += t.updates_per_step
 
     def ready(self) -> bool:
-        """Tell whether the replay holds one batch and ``learning_starts`` transitions."""
-        return len(self.replay) >= max(self.learning_starts, self.cfg.agent.batch_size, 1)
+        """Tell whether the replay holds ``learning_starts`` transitions (and one at least)."""
+        return len(self.replay) >= max(self.learning_starts, 1)
 
     # ----- updates -----
 

@@ -116,6 +116,7 @@ class TrainerNode(Node):
         self.rejected_live = 0
         if self.live:
             self.live_spec = None
+            self.early: list[Float64MultiArray] = []
             self.create_subscription(String, 'environment', self.on_environment, LATCHED_QOS)
             self.create_subscription(
                 Float64MultiArray, 'transition', self.on_transition, RECORD_QOS
@@ -177,14 +178,24 @@ class TrainerNode(Node):
             self.live_spec = spec_from_environment(json.loads(msg.data), "topic 'environment'")
         except (SspgError, ValueError) as e:
             self.get_logger().error(f'{e}', throttle_duration_sec=5.0)
+            return
+        early, self.early = self.early, []
+        for m in early:  # the records that came before the task was known, in order
+            self.on_transition(m)
 
     def on_transition(self, msg: Float64MultiArray) -> None:
         """Add a live transition to the learner and report what is paid for."""
         spec = self.live_spec or self.fallback
+        if spec is None:  # DDS delivers topics independently: the latched record may come later
+            if len(self.early) < 100_000:
+                self.early.append(msg)
+            self.get_logger().info(
+                "transitions wait for the 'environment' record to name the task",
+                throttle_duration_sec=5.0,
+            )
+            return
         try:
             t = transition.decode(msg.layout.dim, msg.data)
-            if spec is None:
-                raise SspgError('no environment record yet (and no env parameter): dropped')
             self.feed.add_live(t, spec, "topic 'transition'")
         except SspgError as e:
             self.rejected_live += 1
@@ -223,7 +234,7 @@ class TrainerNode(Node):
             return  # listed files are still being written
         if one_shot and self.updates:  # the total wins over what the transitions earned
             lr.schedule.budget = max(0, self.updates - lr.num_updates)
-        if not lr.ready():
+        if not lr.ready() or (one_shot and len(lr.replay) < lr.cfg.agent.batch_size):
             if one_shot:
                 self.get_logger().error(
                     f'the bags hold {len(lr.replay)} usable transitions, fewer than one batch '
