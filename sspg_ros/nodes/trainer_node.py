@@ -175,10 +175,17 @@ class TrainerNode(Node):
     def on_environment(self, msg: String) -> None:
         """Take the task from sim_bridge's latched environment record."""
         try:
-            self.live_spec = spec_from_environment(json.loads(msg.data), "topic 'environment'")
+            spec = spec_from_environment(json.loads(msg.data), "topic 'environment'")
         except (SspgError, ValueError) as e:
             self.get_logger().error(f'{e}', throttle_duration_sec=5.0)
             return
+        if self.live_spec is not None and spec != self.live_spec:  # the first one names the task
+            self.get_logger().error(
+                f"topic 'environment': a second simulator announces {spec.task}; this trainer "
+                f'learns {self.live_spec.task} and ignores it', throttle_duration_sec=5.0,
+            )
+            return
+        self.live_spec = spec
         early, self.early = self.early, []
         for m in early:  # the records that came before the task was known, in order
             self.on_transition(m)
