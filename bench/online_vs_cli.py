@@ -209,13 +209,22 @@ def main() -> None:
         if not cli or not onl:
             continue
         c, o = first_at(cli), first_at(onl)
+        starts = load_config(PRESET).train.learning_starts
+        # updates run / updates earned (UTD 1: one per transition from learning_starts on) at
+        # every evaluation of the online loop
+        held = [r['updates'] / (r['env_steps'] - starts + 1) for r in onl
+                if r['env_steps'] > starts]
         summary[seed] = {
             'cli_steps_to_1000': c, 'online_steps_to_1000': o,
             'ratio': (o / c) if (c and o) else None,
+            'online_update_ratio_min': min(held) if held else None,
+            'online_update_ratio_max': max(held) if held else None,
             'cli_wall_s': cli[-1]['wall_s'], 'online_wall_s': onl[-1]['wall_s'],
         }
         print(f'seed {seed}: CLI {c}, online {o} env steps to {TARGET:.0f}; ratio '
-              f'{summary[seed]["ratio"]}; wall {cli[-1]["wall_s"]:.0f} s vs '
+              f'{summary[seed]["ratio"]}; online updates/earned '
+              f'{summary[seed]["online_update_ratio_min"]}..'
+              f'{summary[seed]["online_update_ratio_max"]}; wall {cli[-1]["wall_s"]:.0f} s vs '
               f'{onl[-1]["wall_s"]:.0f} s')
     (RESULTS / 'online_vs_cli.json').write_text(json.dumps(summary, indent=1))
     if curves:
