@@ -23,6 +23,9 @@ from sspg_ros.errors import SspgError
 DEFAULT_CHECKPOINT = 'hopper_sspg_lite'  # matches sim_bridge's default env, Hopper-v5
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 class ObservationError(SspgError, ValueError):
     """An observation the policy must not act on; the message names the problem and the value."""
 
@@ -41,6 +44,12 @@ def check_observation(values: Sequence[float], obs_dim: int) -> np.ndarray:
     if not np.isfinite(x).all():
         i = int(np.flatnonzero(~np.isfinite(x))[0])
         raise ObservationError('non-finite', f'observation[{i}] = {x[i]} is not finite')
+    big = np.abs(x) > FLOAT32_MAX
+    if big.any():  # the network runs in float32: it would read inf
+        i = int(np.flatnonzero(big)[0])
+        raise ObservationError(
+            'range', f'observation[{i}] = {x[i]} is beyond float32 (|x| <= {FLOAT32_MAX:.3g})'
+        )
     return x
 
 
@@ -95,6 +104,8 @@ class DecisionStats:
         self.steps: Counter[int] = Counter()
         self.rejected = 0
         self.stale = 0
+        self.non_finite = 0  # decisions whose beliefs turned non-finite (nothing published)
+        self.memory_redrawn = 0  # memories found non-finite and re-drawn
         self.total = 0
         self._lock = threading.Lock()  # the control thread adds while diagnostics read
 
@@ -121,6 +132,8 @@ class DecisionStats:
             'actions': self.total,
             'rejected_observations': self.rejected,
             'stale_observations': self.stale,
+            'non_finite_decisions': self.non_finite,
+            'memory_redrawn': self.memory_redrawn,
         }
 
 

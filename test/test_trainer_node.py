@@ -283,3 +283,32 @@ def test_online_loop_learns_a_bandit_as_the_cli_does(install, domain, probe, pro
     ref, _, _ = evaluate(cli.agent, env, 400)
     # reward is -distance to the nearest goal: about -0.48 for uniform actions
     assert got > -0.35 and got >= ref - 0.05, (got, ref)
+
+
+def test_one_shot_refuses_unfinished_files_trains_on_the_rest_and_exits(
+    install, domain, procs, tmp_path
+):
+    _, data = _random_transitions(TASK, 300)
+    bags = tmp_path / 'bags'
+    good = write_foreign_bag(bags / 'good.mcap', data, make_env(TASK).spec.to_dict())
+    raw = good.read_bytes()
+    (bags / 'cut.mcap').write_bytes(raw[: len(raw) // 2])
+    (bags / 'empty.mcap').write_bytes(b'')
+    (bags / 'text.mcap').write_text('this is not a bag\n')
+    params = {'out': str(tmp_path / 'run'), 'config': _preset(install), 'updates': 20}
+    trainer = Process(install, 'trainer_node', dict(params, bags=f'["{bags}"]'), domain, tmp_path)
+    procs.append(trainer)
+    assert trainer.wait(300) == 0, trainer.output()
+    log = trainer.output()
+    assert 'cut.mcap: an MCAP file without its footer' in log
+    assert 'empty.mcap: an empty file (0 bytes)' in log
+    assert 'text.mcap: not an MCAP file' in log
+    assert '300 transitions' in log and 'waiting for its writer' not in log
+    # nothing usable: it says so and exits non-zero instead of waiting
+    only_bad = Process(install, 'trainer_node',
+                       dict(params, out=str(tmp_path / 'run2'),
+                            bags=f'["{bags / "cut.mcap"}", "{bags / "empty.mcap"}"]'),
+                       domain, tmp_path)
+    procs.append(only_bad)
+    assert only_bad.wait(300) == 2, only_bad.output()
+    assert 'no usable bag' in only_bad.output()

@@ -132,6 +132,15 @@ class Actor:
                 backtrack=r.search == 'backtrack',
                 deadline=deadline,
             )
+            if not np.isfinite(res.final.numpy()).all():
+                # An input the network cannot digest (a huge observation) turned the beliefs
+                # non-finite: they never enter the memory, N̂ is not moved, and a memory found
+                # poisoned anyway is re-drawn, so the next good observation gets an action.
+                redrawn = not bool(torch.isfinite(self.memory[mode]).all())
+                if redrawn:
+                    self.reset_memory(mode)
+                nan = np.full(self.spec.action_dim, np.nan)
+                return nan, ActInfo(res.steps, res.psrf, 'non-finite', False, redrawn)
             self.memory[mode].copy_(res.final)
             counted = mode == 'explore' and r.fixed_steps is None
             if counted:

@@ -210,9 +210,12 @@ def check_keys(f: Path, got: dict[str, Tensor], want: dict[str, Tensor]) -> None
             raise CheckpointError(f'{f}: tensor {k!r} holds non-finite values')
 
 
-def restore_actor(actor: Actor, path: Path, meta: dict[str, Any]) -> None:
+def restore_actor(
+    actor: Actor, path: Path, meta: dict[str, Any], tensors: dict[str, Tensor] | None = None
+) -> None:
     """Load policy weights, memories, N̂ and the chain-choice generator into an existing Actor."""
-    tensors = read_tensors(path, 'policy.safetensors', meta)
+    if tensors is None:
+        tensors = read_tensors(path, 'policy.safetensors', meta)
     check_keys(path / 'policy.safetensors', tensors, policy_tensors(actor))
     actor.policy.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith('policy.')})
     for mode in actor.memory:
@@ -243,10 +246,40 @@ def load_actor(
                     f'but the task {expect.task} has {getattr(expect, field)} '
                     f'(checkpoint trained on {spec.task})'
                 )
+    tensors = read_tensors(path, 'policy.safetensors', meta)
+    _check_network_size(path, tensors, cfg, spec)
     gen = torch.Generator().manual_seed(cfg.train.seed)
     policy = BTPolicy(
         spec.obs_dim, spec.action_scale, cfg.network, gen, belief_input=cfg.agent.algo == 'sspg'
     )
     actor = Actor(cfg, spec, policy, torch.Generator().manual_seed(cfg.train.seed + 1), gen)
-    restore_actor(actor, path, meta)
+    restore_actor(actor, path, meta, tensors)
     return actor, meta
+
+
+def _check_network_size(
+    path: Path, tensors: dict[str, Tensor], cfg: Config, spec: EnvSpec
+) -> None:
+    """
+    Refuse a config whose network the stored weights do not have, before anything is built.
+
+    ``meta.json`` is not covered by a hash: a config asking for a vast network must not make a
+    node allocate it. The layer count and the widths of the first and last layer must be those of
+    the stored tensors, so what is built is no larger than the file (``check_keys`` then compares
+    every tensor).
+    """
+    n, d = cfg.network, spec.action_dim
+    layers = 1 + (2 * n.num_blocks if n.arch == 'modern' else n.num_blocks - 1) + 1
+    in_dim = spec.obs_dim + (d if cfg.agent.algo == 'sspg' else 0)
+    stored = sorted(
+        (k for k in tensors if k.startswith('policy.body.weight.')), key=lambda k: int(k[19:])
+    )
+    want = {0: (1, in_dim, n.hidden_dim), layers - 1: (1, n.hidden_dim, 2 * d)}
+    got = {i: tuple(tensors[k].shape) for i, k in enumerate(stored) if i in want}
+    if len(stored) != layers or got != want:
+        raise CheckpointError(
+            f'{path / "meta.json"}: field "config.network" ({n.arch}, hidden_dim '
+            f'{n.hidden_dim}, num_blocks {n.num_blocks}) asks for {layers} layers shaped '
+            f'{want}; policy.safetensors holds {len(stored)} shaped '
+            f'{[tuple(tensors[k].shape) for k in stored][:3]}...'
+        )

@@ -70,5 +70,6 @@ class ActInfo:
 
     steps: int  # reasoning steps k
     psrf: float  # PSRF at exit (NaN if never evaluated)
-    stop: str  # why reasoning stopped: converged | max_steps | deadline | fixed
+    stop: str  # why reasoning stopped: converged | max_steps | deadline | fixed | non-finite
     counted: bool = False  # the decision updated N̂ (an adaptive exploration decision, spec §4.5)
+    redrawn: bool = False  # the memory was found non-finite and re-drawn

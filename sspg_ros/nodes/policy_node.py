@@ -20,7 +20,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sspg_ros.core.actor import Actor
@@ -37,8 +36,9 @@ from sspg_ros.deploy import (
 from sspg_ros.ros.common import (
     array_msg,
     check_topic_types,
+    check_value,
     CONTROL_QOS,
-    descriptor,
+    declare,
     diagnostics,
     first_label,
     labelled_msg,
@@ -98,7 +98,7 @@ class PolicyNode(Node):
             'mode',
             'eval',
             "'eval': evaluation memory, N̂ fixed; " "'explore': exploration memory, N̂ updated",
-            read_only=True,
+            read_only=True, choices=('eval', 'explore'),
         )
         threads = self._declare(
             'torch_threads', 1, 'torch intra-op threads', read_only=True, int_range=(1, 64)
@@ -124,8 +124,6 @@ class PolicyNode(Node):
         except ValueError as e:
             self.get_logger().error(f'reasoning budget {values} refused ({e}); using the defaults')
             self.budget = Budget()
-        if self.mode not in ('eval', 'explore'):
-            raise ValueError(f"parameter mode={self.mode!r}: expected 'eval' or 'explore'")
         torch.set_num_threads(threads)
         torch.set_flush_denormal(True)  # denormal floats slow CPU math severalfold (training.py)
         self.stats = DecisionStats()
@@ -168,14 +166,9 @@ class PolicyNode(Node):
         self.observations.close()
 
     def _declare(self, name: str, default: object, text: str, **kw: object) -> object:
-        """Declare a parameter; an invalid override is logged and replaced by the default."""
-        try:
-            return self.declare_parameter(name, default, descriptor(text, **kw)).value
-        except (InvalidParameterTypeException, InvalidParameterValueException) as e:
-            self.get_logger().error(f'parameter {name}: {e}; using the default {default!r}')
-            return self.declare_parameter(
-                name, default, descriptor(text, **kw), ignore_override=True
-            ).value
+        """Declare a parameter; an invalid start-up value is logged and replaced by the default."""
+        kw.pop('dynamic_typing', None)  # doubles take integer literals (ros.common.declare)
+        return declare(self, name, default, text, **kw)
 
     # ----- checkpoints -----
 
@@ -192,6 +185,10 @@ class PolicyNode(Node):
         except CheckpointError as e:
             self.get_logger().error(f'checkpoint refused, keeping the current policy: {e}')
             return str(e)
+        except Exception as e:  # noqa: B902 - any failure of a load is a refusal, never a crash
+            why = f'{path}: could not be loaded ({type(e).__name__}: {e})'
+            self.get_logger().error(f'checkpoint refused, keeping the current policy: {why}')
+            return why
         with self.lock:
             if request < self.loaded_request:  # a newer request finished first: keep it
                 self.get_logger().info(f'{path}: superseded by a newer checkpoint, not swapped in')
@@ -263,13 +260,13 @@ class PolicyNode(Node):
         """Validate live budget changes and checkpoint switches; refuse with a reason."""
         changes = {p.name: p.value for p in params if p.name in BUDGET_PARAMS}
         try:
-            for key in ('psrf_threshold', 'deadline_ms'):
-                if key in changes:
-                    if isinstance(changes[key], bool) or not isinstance(
-                        changes[key], (int, float)
-                    ):
-                        raise ValueError(f'{key}={changes[key]!r} must be a number')
-                    changes[key] = float(changes[key])
+            for key, value in changes.items():  # the start-up check, whatever the literal's type
+                default, _, kw = BUDGET_PARAMS[key]
+                kw = {k: v for k, v in kw.items() if k != 'dynamic_typing'}
+                problem = check_value(value, default, **kw)
+                if problem:
+                    raise ValueError(f'{key}={value!r}: {problem}')
+                changes[key] = float(value) if isinstance(default, float) else value
             budget = self.budget.replace(**changes) if changes else self.budget
         except (ValueError, TypeError) as e:
             return SetParametersResult(successful=False, reason=str(e))
@@ -318,11 +315,20 @@ class PolicyNode(Node):
             else:
                 action, info = actor.act(obs, self.mode, **budget.act_kwargs(t0))
             n_hat = actor.steps.mean
+        if info.redrawn:
+            with self.lock:
+                self.memory_generation += 1
+                self.stats.memory_redrawn += 1
+            self.get_logger().error(
+                f'the {self.mode} action memory was non-finite: re-drawn (generation '
+                f'{self.memory_generation})'
+            )
         if not transition.finite(action.tolist()):
-            self.stats.rejected += 1
+            self.stats.non_finite += 1
             self.warn(
                 'action',
-                f'policy produced a non-finite action {action.tolist()}; ' 'not published',
+                f"topic 'observation': {obs.tolist()[:8]} drove the beliefs non-finite; no "
+                'action published, the memory kept',
                 'error',
             )
             return
@@ -361,7 +367,7 @@ class PolicyNode(Node):
             level, message = DiagnosticStatus.ERROR, 'no policy loaded'
         else:
             message = f'{self.actor.spec.task} ({self.path or default_checkpoint()})'
-            if wrong or summary['rejected_observations']:
+            if wrong or summary['rejected_observations'] or summary['non_finite_decisions']:
                 level = DiagnosticStatus.WARN
         summary.update({
             'foreign_types': wrong, 'budget': self.budget.__dict__,

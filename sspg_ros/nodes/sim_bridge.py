@@ -16,6 +16,7 @@ import time
 from typing import Any, Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.duration import Duration
@@ -30,8 +31,9 @@ from sspg_ros.envs.stepper import EnvStepper, StepOutcome
 from sspg_ros.ros.common import (
     array_msg,
     check_topic_types,
+    check_value,
     CONTROL_QOS,
-    descriptor,
+    declare,
     diagnostics,
     EVENT_QOS,
     first_label,
@@ -46,6 +48,10 @@ from sspg_ros.ros.common import (
 from sspg_ros.ros.fast_subscription import FastSubscription, spin_ms_descriptor_text
 from std_msgs.msg import Bool, Float64, Float64MultiArray, Int32, String
 from std_srvs.srv import Trigger
+
+
+TIMEOUT_RANGE = (1.0, 1e6)  # action_timeout_ms
+PACING_TIMEOUT_RANGE = (0.1, 1e6)  # pacing_timeout_s
 
 
 def _locked(method: Callable) -> Callable:
@@ -64,95 +70,49 @@ class SimBridge(Node):
 
     def __init__(self) -> None:
         super().__init__('sim_bridge')
-        p = self.declare_parameter
-        env_id = p(
-            'env',
-            'Hopper-v5',
-            descriptor('task id (Gymnasium id or dmc:<domain>-<task>)', read_only=True),
-        ).value
+        p = functools.partial(declare, self)
+        env_id = p('env', 'Hopper-v5', 'task id (Gymnasium id or dmc:<domain>-<task>)',
+                   read_only=True)
         self.mode = p(
-            'mode',
-            'lockstep',
-            descriptor(
-                "'lockstep': step when the action for the last observation arrives; "
-                "'realtime': step every control period with the latest action",
-                read_only=True,
-            ),
-        ).value
-        seed = p('seed', 0, descriptor('seed of the first reset', read_only=True)).value
-        limit = p(
-            'max_episode_steps',
-            1000,
-            descriptor('episode time limit', read_only=True, int_range=(1, 1_000_000)),
-        ).value
-        self.episodes = p(
-            'episodes',
-            0,
-            descriptor(
-                'stop after this many episodes (0: never)',
-                read_only=True,
-                int_range=(0, 1_000_000),
-            ),
-        ).value
-        self.timeout = p(
-            'action_timeout_ms',
-            1000.0,
-            descriptor(
-                'hold the safe action if no action arrives within this time',
-                float_range=(1.0, 1e6),
-                dynamic_typing=True,
-            ),
-        ).value
+            'mode', 'lockstep',
+            "'lockstep': step when the action for the last observation arrives; 'realtime': step "
+            'every control period with the latest action',
+            read_only=True, choices=('lockstep', 'realtime'),
+        )
+        seed = p('seed', 0, 'seed of the first reset', read_only=True,
+                 int_range=(0, (1 << 31) - 1))
+        limit = p('max_episode_steps', 1000, 'episode time limit', read_only=True,
+                  int_range=(1, 1_000_000))
+        self.episodes = p('episodes', 0, 'stop after this many episodes (0: never)',
+                          read_only=True, int_range=(0, 1_000_000))
+        self.timeout = p('action_timeout_ms', 1000.0,
+                         'hold the safe action if no action arrives within this time',
+                         float_range=TIMEOUT_RANGE)
         self.wait_for_subscribers = p(
-            'wait_for_subscribers',
-            0,
-            descriptor(
-                "lockstep: before the first step, also wait until 'transition' has this many "
-                'matched subscribers (a recorder: 1), so no record is lost',
-                read_only=True,
-                int_range=(0, 1000),
-            ),
-        ).value
-        spin_ms = p(
-            'spin_ms',
-            0.0,
-            descriptor(
-                spin_ms_descriptor_text('action'),
-                read_only=True,
-                float_range=(0.0, 1000.0),
-                dynamic_typing=True,
-            ),
-        ).value
+            'wait_for_subscribers', 0,
+            "lockstep: before the first step, also wait until 'transition' has this many "
+            'matched subscribers (a recorder: 1), so no record is lost',
+            read_only=True, int_range=(0, 1000),
+        )
+        spin_ms = p('spin_ms', 0.0, spin_ms_descriptor_text('action'), read_only=True,
+                    float_range=(0.0, 1000.0))
         pacing = p(
-            'pacing',
-            True,
-            descriptor(
-                "lockstep: once a trainer publishes 'learner_progress', take each step only when "
-                'the learner has run the updates the earlier transitions earned (false: never '
-                'wait, for pure data collection)',
-                read_only=True,
-            ),
-        ).value
+            'pacing', True,
+            "lockstep: once a trainer publishes 'learner_progress', take each step only when "
+            'the learner has run the updates the earlier transitions earned (false: never '
+            'wait, for pure data collection)',
+            read_only=True,
+        )
         max_ahead = p(
-            'pacing_max_ahead',
-            0,
-            descriptor(
-                "transitions the simulator may run ahead of the learner (0: the CLI's order)",
-                read_only=True,
-                int_range=(0, 1_000_000),
-            ),
-        ).value
+            'pacing_max_ahead', 0,
+            "transitions the simulator may run ahead of the learner (0: the CLI's order)",
+            read_only=True, int_range=(0, 1_000_000),
+        )
         self.pacing_timeout = p(
-            'pacing_timeout_s',
-            30.0,
-            descriptor(
-                'stop waiting for a learner that has not reported for this long (logged)',
-                float_range=(0.1, 1e6),
-                dynamic_typing=True,
-            ),
-        ).value
-        if self.mode not in ('lockstep', 'realtime'):
-            raise ValueError(f"parameter mode={self.mode!r}: expected 'lockstep' or 'realtime'")
+            'pacing_timeout_s', 30.0,
+            'stop waiting for a learner that has not reported for this long (logged)',
+            float_range=PACING_TIMEOUT_RANGE,
+        )
         self.sim = EnvStepper(make_env(env_id, limit), seed)
         spec = self.sim.env.spec
         self.period = self.sim.env.control_period or 0.01
@@ -179,6 +139,7 @@ class SimBridge(Node):
         group = MutuallyExclusiveCallbackGroup()
         # one lock serialises the action thread (below) with the timers and the reset service
         self.lock = threading.Lock()
+        self.add_on_set_parameters_callback(self.on_parameters)
         self.create_service(Trigger, '~/reset', self.on_reset, callback_group=group)
         # pacing by the learner (sspg_ros.data.pacing); engaged by the first progress record
         self.pacing, self.window = pacing, UnpaidWindow(max_ahead)
@@ -217,6 +178,26 @@ class SimBridge(Node):
             f'{env_id}: obs {spec.obs_dim}, action {spec.action_dim}, {self.mode}, seed {seed}, '
             f'control period {self.period * 1e3:.1f} ms'
         )
+
+    def on_parameters(self, params: list) -> SetParametersResult:
+        """Apply a valid action_timeout_ms or pacing_timeout_s; refuse anything else with why."""
+        live = {'action_timeout_ms': (1000.0, TIMEOUT_RANGE),
+                'pacing_timeout_s': (30.0, PACING_TIMEOUT_RANGE)}
+        for prm in params:
+            if prm.name in live:
+                default, bounds = live[prm.name]
+                problem = check_value(prm.value, default, float_range=bounds)
+                if problem:
+                    return SetParametersResult(
+                        successful=False, reason=f'{prm.name}={prm.value!r}: {problem}'
+                    )
+        with self.lock:
+            for prm in params:
+                if prm.name == 'action_timeout_ms':
+                    self.timeout = float(prm.value)
+                elif prm.name == 'pacing_timeout_s':
+                    self.pacing_timeout = float(prm.value)
+        return SetParametersResult(successful=True)
 
     # ----- stepping -----
 

@@ -21,6 +21,7 @@ from rclpy.logging import get_logger
 from rclpy.node import Node
 from sspg_ros.config import Config, load_config, sac_config
 from sspg_ros.data import transition
+from sspg_ros.data.bag import rosbag2
 from sspg_ros.data.bag_feed import BagFeed, closed_files, spec_from_environment
 from sspg_ros.data.pacing import PaidTracker
 from sspg_ros.envs import make_env
@@ -107,6 +108,7 @@ class TrainerNode(Node):
         self.since_save = 0
         self.announced = ''
         self.done = False
+        self.exit_code = 0
         self.pub = self.create_publisher(String, 'checkpoint', LATCHED_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.paid = PaidTracker()
@@ -146,11 +148,16 @@ class TrainerNode(Node):
                 self.get_logger().error(f'bag {p}: no such file or directory')
         for f in still_open:
             key = str(f)
-            if key not in self.waiting:
+            if not self.watch:  # one-shot: nobody is writing the listed files; refuse them
+                if str(f.resolve()) not in self.refused:
+                    why = rosbag2.why_unfinished(f)
+                    self.refused[str(f.resolve())] = why
+                    self.get_logger().error(f'bag file refused: {f}: {why}')
+            elif key not in self.waiting:
                 self.waiting.add(key)
-                log = self.get_logger().debug if self.watch else self.get_logger().warn
-                log(f'{f}: still being written (no MCAP footer); waiting for its writer to close '
-                    'it (after a crash: sspg_bag_recover)')
+                self.get_logger().debug(
+                    f'{f}: no MCAP footer yet; waiting for its writer to close it'
+                )
         for f in done:
             key = str(f.resolve())
             if key in self.feed.ingested or key in self.refused:
@@ -287,8 +294,10 @@ class TrainerNode(Node):
         )
 
     def finish(self) -> None:
-        """One-shot mode: make sure the announcement is delivered, then exit."""
+        """One-shot mode: see the announcement delivered, then exit (2: nothing usable)."""
         self.done = True
+        lr = self.feed.learner
+        self.exit_code = 0 if lr is not None and lr.num_updates > 0 else 2
         self.pub.wait_for_all_acked(Duration(seconds=5))
         self.get_logger().info(
             f'done: {self.feed.summary.text()}; {len(self.refused)} file(s) refused; '

@@ -12,6 +12,7 @@ and publisher accepts the standard QoS overrides
 from __future__ import annotations
 
 import importlib
+import math
 import time
 from typing import Any, Callable, Sequence
 
@@ -19,6 +20,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -72,9 +74,14 @@ def make_executor() -> Executor:
 
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
-    """Init rclpy, spin the node on ``make_executor``'s executor, shut down cleanly; return 0."""
+    """
+    Init rclpy, spin the node on ``make_executor``'s executor, shut down cleanly.
+
+    Returns the node's ``exit_code`` attribute (0 if it has none).
+    """
     rclpy.init(args=args)
     node = None
+    code = 0
     try:
         node = factory()
         executor = make_executor()
@@ -87,9 +94,10 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
             close = getattr(node, 'close', None)
             if close is not None:
                 close()
+            code = int(getattr(node, 'exit_code', 0))
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return code
 
 
 class Throttle:
@@ -103,7 +111,14 @@ class Throttle:
         now = time.monotonic()
         if now - self.last.get(kind, -1e18) >= self.period:
             self.last[kind] = now
-            getattr(self.node.get_logger(), level)(message)
+            # one call site per severity: rclpy refuses a call site that changes severity
+            log = self.node.get_logger()
+            if level == 'error':
+                log.error(message)
+            elif level == 'info':
+                log.info(message)
+            else:
+                log.warning(message)
 
 
 def descriptor(
@@ -127,6 +142,86 @@ def descriptor(
             )
         ]
     return d
+
+
+def check_value(
+    value: Any,
+    default: Any,
+    int_range: tuple[int, int] | None = None,
+    float_range: tuple[float, float] | None = None,
+    choices: Sequence[str] | None = None,
+) -> str | None:
+    """
+    Return why ``value`` cannot stand in for ``default`` (type, range, choice), or None.
+
+    The same check at start-up and at run time, whatever the literal's type: rclpy checks a
+    declared range only when the value has the declared type, so an integer literal on a double
+    parameter (``-p psrf_threshold:=1000``) would pass it.
+    """
+    if isinstance(default, bool) or isinstance(value, bool):
+        if not (isinstance(default, bool) and isinstance(value, bool)):
+            return f'expected {type(default).__name__}, got {type(value).__name__}'
+        return None
+    if isinstance(default, (int, float)):
+        if not isinstance(value, (int, float)) or (
+            isinstance(default, int) and not isinstance(value, int)
+        ):
+            return f'expected {type(default).__name__}, got {type(value).__name__}'
+        if not math.isfinite(value):
+            return 'must be finite'
+        lo, hi = int_range or float_range or (None, None)
+        if lo is not None and not lo <= value <= hi:
+            return f'out of range [{lo}, {hi}]'
+        return None
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            return f'expected a string, got {type(value).__name__}'
+        if choices is not None and value not in choices:
+            return f'expected one of {list(choices)}'
+        return None
+    if isinstance(default, (list, tuple)) and not isinstance(value, (list, tuple)):
+        return f'expected a list, got {type(value).__name__}'
+    return None
+
+
+def declare(
+    node: Node,
+    name: str,
+    default: Any,
+    description: str,
+    *,
+    read_only: bool = False,
+    int_range: tuple[int, int] | None = None,
+    float_range: tuple[float, float] | None = None,
+    choices: Sequence[str] | None = None,
+) -> Any:
+    """
+    Declare a parameter; a start-up value that fails ``check_value`` is logged and replaced.
+
+    The node stays up with the default instead of dying on a bad ``-p``. Doubles accept integer
+    literals (dynamic typing) and are range-checked like doubles.
+    """
+    desc = descriptor(
+        description, read_only=read_only, int_range=int_range, float_range=float_range,
+        dynamic_typing=isinstance(default, float),
+    )
+    # rclpy keeps the -p and parameter-file values here until a parameter is declared
+    override = node._parameter_overrides.get(name)
+    problem = None
+    if override is not None:
+        problem = check_value(override.value, default, int_range, float_range, choices)
+    if problem is None:
+        try:
+            value = node.declare_parameter(name, default, desc).value
+        except (InvalidParameterTypeException, InvalidParameterValueException) as e:
+            problem, value = str(e), None
+        if problem is None:
+            return float(value) if isinstance(default, float) else value
+    node.get_logger().error(
+        f'parameter {name}={override.value if override is not None else "?"!r}: {problem}; '
+        f'using the default {default!r}'
+    )
+    return node.declare_parameter(name, default, desc, ignore_override=True).value
 
 
 def array_msg(values: Sequence[float], label: str = '') -> Float64MultiArray:

@@ -165,10 +165,7 @@ def _pick(channels: dict[str, str], name: str, want: str | None, path: Path) -> 
 def open_file(path: Path, topic: str | None = None) -> BagFile:
     """Check an .mcap file is finished and has a usable transition topic; read its environment."""
     if not rosbag2.is_closed(path):
-        raise BagError(
-            f'{path}: no MCAP footer: still being written, or cut short (after a crash run '
-            f'sspg_bag_recover on it)'
-        )
+        raise BagError(f'{path}: {rosbag2.why_unfinished(path)}')
     try:
         with open(path, 'rb') as fh:
             reader = make_reader(fh)

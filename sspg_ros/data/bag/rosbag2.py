@@ -227,6 +227,24 @@ def is_closed(path: Path) -> bool:
         return False
 
 
+def why_unfinished(path: Path) -> str:
+    """Say what an .mcap file without a closing magic is: empty, not MCAP, or cut short."""
+    try:
+        size = path.stat().st_size
+        with open(path, 'rb') as fh:
+            head = fh.read(len(MAGIC))
+    except OSError as e:
+        return f'unreadable ({e.strerror})'
+    if size == 0:
+        return 'an empty file (0 bytes)'
+    if head != MAGIC:
+        return f'not an MCAP file (it starts with {head[:8]!r})'
+    return (
+        f'an MCAP file without its footer ({size} bytes): cut short, or still being written; '
+        'sspg_bag_recover restores it up to its last complete chunk'
+    )
+
+
 def split_index(path: Path) -> int:
     """Return the split index of '<name>_<i>.mcap' (files without one sort first)."""
     m = re.search(r'_(\d+)\.mcap$', path.name)

@@ -1,0 +1,160 @@
+"""
+The fault suite: the installed nodes under hostile input, table by table.
+
+After each bad input the node must still be up, must not have published a non-finite action, must
+say in its log what was wrong, and must act on the next good input.
+"""
+
+import json
+import shutil
+
+from diagnostic_msgs.msg import DiagnosticArray
+from harness import Process
+import numpy as np
+import rclpy.qos
+from sspg_ros.ros.common import array_msg, CONTROL_QOS, LATCHED_QOS
+from std_msgs.msg import Float64MultiArray, String
+from test_ros_nodes import _set, shipped_checkpoint
+
+TASK = 'InvertedPendulum-v5'
+GOOD = [0.01, -0.02, 0.03, 0.0]
+
+BAD_OBSERVATIONS = [  # (data, what the log says for the first of its kind)
+    ([1.0, 2.0], 'observation has 2 values, the policy expects 4'),
+    ([], 'observation has 0 values'),
+    ([float('nan'), 0.0, 0.0, 0.0], 'observation[0] = nan is not finite'),
+    ([0.0, float('inf'), 0.0, 0.0], 'observation[1] = inf is not finite'),
+    ([0.0, 0.0, float('-inf'), 0.0], 'observation[2] = -inf is not finite'),
+    ([0.0, 0.0, 0.0, 1e39], 'observation[3] = 1e+39 is beyond float32'),
+    ([1e30, 0.0, 0.0, 0.0], 'drove the beliefs non-finite'),  # representable: reaches the net
+]
+
+BAD_PARAMETERS = [  # (name, value, what the refusal says)
+    ('psrf_threshold', 1000, 'out of range'),  # an integer literal on a double parameter
+    ('psrf_threshold', 0.5, 'out of range'),
+    ('psrf_threshold', 'high', 'expected'),
+    ('deadline_ms', 10001, 'out of range'),
+    ('deadline_ms', -1.0, 'out of range'),
+    ('max_steps', -1, 'out of range'),
+    ('max_steps', 2.5, 'expected'),
+    ('num_chains', 1, 'must be >= 2'),
+    ('num_chains', 5000, 'out of range'),
+    ('min_steps', 1, 'out of range'),
+    ('mode', 'explore', 'read-only'),
+    ('torch_threads', 4, 'read-only'),
+]
+
+
+def test_policy_node_survives_bad_observations_parameters_and_checkpoints(
+    install, domain, probe, procs, tmp_path
+):
+    actions = probe.subscribe(Float64MultiArray, 'action', CONTROL_QOS)
+    diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=50))
+    metadata = probe.subscribe(String, '/policy_node/metadata', LATCHED_QOS)
+    pub = probe.node.create_publisher(Float64MultiArray, 'observation', CONTROL_QOS)
+    # start-up values out of range, whatever the literal's type: logged, defaults used
+    pol = Process(install, 'policy_node',
+                  {'checkpoint': str(shipped_checkpoint(install)), 'psrf_threshold': 1000,
+                   'deadline_ms': 20000, 'mode': 'sideways', 'max_steps': 4},
+                  domain, tmp_path)
+    procs.append(pol)
+    probe.wait_for(lambda: metadata and pub.get_subscription_count() > 0, 120, 'policy metadata')
+    for name in ('psrf_threshold', 'deadline_ms', 'mode'):
+        assert f'parameter {name}=' in pol.output(), name
+    step = iter(range(10_000))
+
+    def good_action():
+        n, i = len(actions), next(step)
+        pub.publish(array_msg(GOOD, f'e0s{i}'))
+        probe.wait_for(lambda: len(actions) > n, 60, f'an action for good observation {i}')
+
+    def policy_status():
+        for arr in diags[::-1]:
+            for s in arr.status:
+                if s.name == 'policy_node: policy':
+                    return {kv.key: kv.value for kv in s.values}
+        return {}
+
+    good_action()
+    for k, (data, says) in enumerate(BAD_OBSERVATIONS):
+        n = len(actions)
+        pub.publish(array_msg(data, f'e0s{next(step)}'))
+        refused = policy_status().get('rejected_observations', '0')
+        failed = policy_status().get('non_finite_decisions', '0')
+        probe.wait_for(
+            lambda: policy_status().get('rejected_observations', '0') != refused
+            or policy_status().get('non_finite_decisions', '0') != failed,
+            60, f'diagnostics counting {data}',
+        )
+        assert len(actions) == n and pol.alive(), data
+        good_action()
+    status = policy_status()
+    assert status['rejected_observations'] == str(len(BAD_OBSERVATIONS) - 1)
+    assert status['non_finite_decisions'] == '1' and status['memory_generation'] == '1'
+    log = pol.output()  # logging is throttled per kind of problem: the first of each is there
+    for says in ('observation has 2 values, the policy expects 4', 'is not finite',
+                 'is beyond float32', 'drove the beliefs non-finite'):
+        assert says in log, says
+    for name, value, says in BAD_PARAMETERS:
+        result = _set(probe, 'policy_node', name, value)
+        assert not result.successful and says in result.reason, (name, value, result.reason)
+    good_action()
+    # checkpoints: missing, corrupt, another task, a meta.json asking for a vast network
+    broken = tmp_path / 'broken'
+    shutil.copytree(shipped_checkpoint(install), broken)
+    (broken / 'policy.safetensors').write_bytes(b'\x00' * 64)
+    vast = tmp_path / 'vast'
+    shutil.copytree(shipped_checkpoint(install), vast)
+    meta = json.loads((vast / 'meta.json').read_text())
+    meta['config']['network'].update(hidden_dim=2_000_000, num_blocks=1000)
+    (vast / 'meta.json').write_text(json.dumps(meta))
+    bandit = install / 'share' / 'sspg_ros' / 'checkpoints' / 'cartpole_balance_sspg_lite'
+    for path, says in ((tmp_path / 'none', 'not a directory'), (broken, 'SHA-256'),
+                       (vast, 'config.network'), (bandit, 'spec.obs_dim')):
+        result = _set(probe, 'policy_node', 'checkpoint', str(path))
+        assert not result.successful and says in result.reason, (path, result.reason)
+        good_action()
+    assert pol.alive()
+    assert all(np.isfinite(a.data).all() for a in actions)
+    assert status  # diagnostics kept coming
+
+
+BAD_ACTIONS = [  # (data, what the log says for the first of its kind)
+    ([10.0], 'clipped'),
+    ([float('nan')], 'is not finite'),
+    ([float('inf')], 'is not finite'),
+    ([0.5, 0.5], 'action has 2 values'),
+    ([], 'action has 0 values'),
+]
+
+
+def test_sim_bridge_survives_bad_actions_and_parameters(install, domain, probe, procs, tmp_path):
+    observations = probe.subscribe(Float64MultiArray, 'observation', CONTROL_QOS)
+    records = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=100))
+    act = probe.node.create_publisher(Float64MultiArray, 'action', CONTROL_QOS)
+    sim = Process(install, 'sim_bridge',
+                  {'env': TASK, 'action_timeout_ms': 600000.0, 'max_episode_steps': 0,
+                   'mode': 'sometimes'}, domain, tmp_path)
+    procs.append(sim)
+    probe.wait_for(lambda: observations, 120, 'the first observation')
+    for name in ('max_episode_steps', 'mode'):
+        assert f'parameter {name}=' in sim.output(), name
+    for data, _ in BAD_ACTIONS:
+        n, m = len(records), len(observations)
+        act.publish(array_msg(data, observations[-1].layout.dim[0].label))
+        probe.wait_for(lambda: len(records) > n and len(observations) > m, 60, f'a step on {data}')
+        assert sim.alive() and np.isfinite(records[-1].data).all()
+    log = sim.output()  # throttled per kind of problem: the first of each kind is logged
+    for says in ('clipped', 'is not finite', 'action has 2 values'):
+        assert says in log, says
+    for value in (-5.0, 0.0, 2_000_000.0, 'soon'):
+        result = _set(probe, 'sim_bridge', 'action_timeout_ms', value)
+        assert not result.successful and 'action_timeout_ms' in result.reason, value
+    assert _set(probe, 'sim_bridge', 'action_timeout_ms', 50).successful  # an integer literal
+    # the new timeout is in force: with no policy the bridge now holds the safe action at once
+    n = len(records)
+    probe.wait_for(lambda: len(records) >= n + 3, 60, 'steps on the held safe action')
+    assert 'holding the safe action' in sim.output()
+    for name, value in (('env', 'Hopper-v5'), ('seed', 3), ('pacing', False)):
+        result = _set(probe, 'sim_bridge', name, value)
+        assert not result.successful and 'read-only' in result.reason, name
