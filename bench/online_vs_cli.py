@@ -165,12 +165,13 @@ def plot(curves: dict[str, list[dict]], out: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     for name, rows in sorted(curves.items()):
         style = '-' if name.startswith('cli') else '--'
+        seed = int(name.rpartition('seed')[2])
         ax.plot([r['env_steps'] for r in rows], [r['eval_return'] for r in rows], style,
-                label=name.replace('_', ' '))
+                color=f'C{seed}', label=name.replace('_', ' '))
     ax.axhline(TARGET, color='grey', lw=0.5)
     ax.set_xlabel('env steps')
     ax.set_ylabel('evaluation return (5 episodes)')
-    ax.set_title(f'{TASK}, CPU preset: CLI (solid) and the online ROS loop (dashed)')
+    ax.set_title(f'{TASK}, CPU preset: CLI (solid), online ROS loop (dashed)', fontsize=10)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     fig.savefig(out, dpi=100)

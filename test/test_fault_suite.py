@@ -158,3 +158,34 @@ def test_sim_bridge_survives_bad_actions_and_parameters(install, domain, probe, 
     for name, value in (('env', 'Hopper-v5'), ('seed', 3), ('pacing', False)):
         result = _set(probe, 'sim_bridge', name, value)
         assert not result.successful and 'read-only' in result.reason, name
+
+
+def test_a_killed_policy_node_leaves_the_safe_action_and_a_new_one_resumes(
+    install, domain, probe, procs, tmp_path
+):
+    records = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
+    diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=50))
+    ckpt = {'checkpoint': str(shipped_checkpoint(install))}
+    first = Process(install, 'policy_node', ckpt, domain, tmp_path)
+    procs.append(first)
+    sim = Process(install, 'sim_bridge', {'env': TASK, 'action_timeout_ms': 100.0,
+                                          'wait_for_subscribers': 1}, domain, tmp_path)
+    procs.append(sim)
+    probe.wait_for(lambda: len(records) >= 50, 120, '50 steps of the loop')
+    first.proc.kill()  # SIGKILL mid-episode
+    first.proc.wait()
+
+    def held():
+        for arr in diags[::-1]:
+            for s in arr.status:
+                if s.name == 'sim_bridge: simulation':
+                    return int({kv.key: kv.value for kv in s.values}['held'])
+        return 0
+
+    probe.wait_for(lambda: held() >= 3, 60, 'sim_bridge holding the safe action')
+    procs.append(Process(install, 'policy_node', ckpt, domain, tmp_path))
+    n = len(records)
+    probe.wait_for(lambda: len(records) >= n + 200, 120, 'the loop to resume')
+    # the newest steps are the new policy's (the safe action is exactly 0.0 on this task)
+    assert sum(r.data[4] != 0.0 for r in records[-100:]) >= 90 and sim.alive()
+    assert all(np.isfinite(r.data).all() for r in records)

@@ -9,6 +9,7 @@ latest action, as hardware would. Topics, parameters and QoS are listed in docs/
 
 from __future__ import annotations
 
+from collections import deque
 import functools
 import json
 import threading
@@ -16,6 +17,7 @@ import time
 from typing import Any, Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -108,6 +110,11 @@ class SimBridge(Node):
             "transitions the simulator may run ahead of the learner (0: the CLI's order)",
             read_only=True, int_range=(0, 1_000_000),
         )
+        period_ms = p(
+            'period_ms', 0.0,
+            "realtime: wall-clock period of the steps (0: the task's control period)",
+            read_only=True, float_range=(0.0, 10000.0),
+        )
         self.pacing_timeout = p(
             'pacing_timeout_s', 30.0,
             'stop waiting for a learner that has not reported for this long (logged)',
@@ -116,6 +123,11 @@ class SimBridge(Node):
         self.sim = EnvStepper(make_env(env_id, limit), seed)
         spec = self.sim.env.spec
         self.period = self.sim.env.control_period or 0.01
+        self.tick_period = period_ms * 1e-3 or self.period  # realtime steps, wall clock
+        # realtime: when the newest observation went out, and whether its action came in time
+        self.sent: tuple[tuple[int, int], float] | None = None
+        self.fresh, self.late = True, 0
+        self.latency: deque[float] = deque(maxlen=5000)
         qos = QoSOverridingOptions.with_default_policies()
         pub = self.create_publisher
         self.obs_pub = pub(
@@ -162,7 +174,7 @@ class SimBridge(Node):
         if self.mode == 'lockstep':
             self.create_timer(0.02, self.lockstep_tick, callback_group=group)
         else:
-            self.create_timer(self.period, self.realtime_tick, callback_group=group)
+            self.create_timer(self.tick_period, self.realtime_tick, callback_group=group)
         self.create_timer(1.0, self.publish_diagnostics, callback_group=group)
         # the action thread starts last, once every attribute it touches exists
         self.actions = FastSubscription(
@@ -226,9 +238,9 @@ class SimBridge(Node):
                 else:
                     self.publish_observation()
             else:
-                self.obs_pub.publish(
-                    array_msg(self.sim.obs, transition.tag(self.sim.episode, self.sim.step))
-                )
+                tag = (self.sim.episode, self.sim.step)
+                self.obs_pub.publish(array_msg(self.sim.obs, transition.tag(*tag)))
+                self.sent, self.fresh = (tag, time.perf_counter()), False
         self.publish_step(out)
         if done:
             self.returns.append(out.episode_return)
@@ -319,6 +331,8 @@ class SimBridge(Node):
     def realtime_tick(self) -> None:
         """Step with the latest action every control period."""
         self.started = True
+        if not self.fresh:  # the action for the last observation did not come within a period
+            self.late += 1
         # a decision's step count goes with the first step that applies it (N̂ counts it once)
         self.step(self.latest, self.latest_steps)
         self.latest_steps = 0
@@ -329,6 +343,9 @@ class SimBridge(Node):
         tag, reasoning_steps = transition.parse_decision(first_label(msg))
         if self.mode == 'realtime':
             self.latest, self.latest_steps = list(msg.data), reasoning_steps
+            if self.sent is not None and tag == self.sent[0] and not self.fresh:
+                self.fresh = True
+                self.latency.append(time.perf_counter() - self.sent[1])
             return
         if not self.started or self.waiting_since is None:
             return
@@ -400,6 +417,8 @@ class SimBridge(Node):
                             'rejected': c.rejected,
                             'stale': self.stale,
                             'foreign_types': wrong,
+                            'late': self.late,
+                            **self.latency_summary(),
                             'paced': bool(
                                 self.pacing and self.learner and self.mode == 'lockstep'
                             ),
@@ -416,6 +435,14 @@ class SimBridge(Node):
                 ],
             )
         )
+
+    def latency_summary(self) -> dict[str, str]:
+        """Realtime: observation-to-action latency over the last 5000 actions (ms)."""
+        if not self.latency:
+            return {}
+        ms = np.asarray(self.latency) * 1e3
+        return {f'action_latency_{k}_ms': f'{v:.3f}' for k, v in (
+            ('p50', np.percentile(ms, 50)), ('p99', np.percentile(ms, 99)), ('max', ms.max()))}
 
     def close(self) -> None:
         """Stop the action thread and release the simulator."""
