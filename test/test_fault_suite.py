@@ -99,6 +99,9 @@ def test_policy_node_survives_bad_observations_parameters_and_checkpoints(
         result = _set(probe, 'policy_node', name, value)
         assert not result.successful and says in result.reason, (name, value, result.reason)
     good_action()
+    for i in range(500):  # a flood of bad observations
+        pub.publish(array_msg([float('nan')] * 4 if i % 2 else [1.0], f'e1s{i}'))
+    good_action()
     # checkpoints: missing, corrupt, another task, a meta.json asking for a vast network
     broken = tmp_path / 'broken'
     shutil.copytree(shipped_checkpoint(install), broken)
@@ -189,3 +192,32 @@ def test_a_killed_policy_node_leaves_the_safe_action_and_a_new_one_resumes(
     # the newest steps are the new policy's (the safe action is exactly 0.0 on this task)
     assert sum(r.data[4] != 0.0 for r in records[-100:]) >= 90 and sim.alive()
     assert all(np.isfinite(r.data).all() for r in records)
+
+
+def test_trainer_and_recorder_replace_absurd_start_up_values(
+    install, domain, probe, procs, tmp_path
+):
+    from sspg_ros.envs import make_env
+    from test_bag_learning import _random_transitions, write_foreign_bag
+
+    _, data = _random_transitions(TASK, 300)
+    bag = write_foreign_bag(tmp_path / 'b' / 'good.mcap', data, make_env(TASK).spec.to_dict())
+    preset = str(install / 'share' / 'sspg_ros' / 'config' / 'cpu.yaml')
+    trainer = Process(install, 'trainer_node',
+                      {'bags': f'["{bag}"]', 'out': str(tmp_path / 'run'), 'config': preset,
+                       'updates': 10, 'updates_per_tick': 0, 'checkpoint_every': -5,
+                       'torch_threads': 1000, 'seed': 'x'}, domain, tmp_path)
+    procs.append(trainer)
+    assert trainer.wait(300) == 0, trainer.output()
+    for name in ('updates_per_tick', 'checkpoint_every', 'torch_threads', 'seed'):
+        assert f'parameter {name}=' in trainer.output(), name
+    diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=50))
+    recorder = Process(install, 'recorder',
+                       {'output': str(tmp_path / 'rec'), 'chunk_size_kb': 0,
+                        'max_bag_duration_s': -1, 'compression': 'zstd'}, domain, tmp_path)
+    procs.append(recorder)
+    probe.wait_for(lambda: any(s.name == 'recorder: recorder' for a in diags for s in a.status),
+                   120, 'the recorder running')
+    for name in ('chunk_size_kb', 'max_bag_duration_s'):
+        assert f'parameter {name}=' in recorder.output(), name
+    assert recorder.alive()

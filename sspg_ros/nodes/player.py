@@ -11,6 +11,7 @@ is played out.
 
 from __future__ import annotations
 
+import functools
 import time
 
 from mcap.exceptions import McapError
@@ -22,7 +23,13 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sspg_ros.data.bag import rosbag2
 from sspg_ros.data.bag.rosbag2 import BagFormatError
-from sspg_ros.ros.common import descriptor, message_class, qos_profile, run_node
+from sspg_ros.ros.common import (
+    declare_described,
+    descriptor,
+    message_class,
+    qos_profile,
+    run_node,
+)
 import yaml
 
 
@@ -43,7 +50,7 @@ class Player(Node):
 
     def __init__(self) -> None:
         super().__init__('player')
-        p = self.declare_parameter
+        p = functools.partial(declare_described, self)  # bad start-up values: logged, defaults
         bag = p('bag', '', descriptor('bag directory or .mcap file', read_only=True)).value
         topics = [t for t in p('topics', [''], descriptor(
             "topics to play ('': all)", read_only=True)).value if t]

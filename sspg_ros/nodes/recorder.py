@@ -15,6 +15,7 @@ SIGKILL, ``sspg_bag_recover`` restores everything up to the last complete chunk.
 
 from __future__ import annotations
 
+import functools
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -23,6 +24,7 @@ from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from sspg_ros.data.bag.rosbag2 import BagFormatError, qos_dict, TopicInfo
 from sspg_ros.data.bag.writer import BagWriter
 from sspg_ros.ros.common import (
+    declare_described,
     descriptor,
     diagnostics,
     message_class,
@@ -56,7 +58,7 @@ class Recorder(Node):
 
     def __init__(self) -> None:
         super().__init__('recorder')
-        p = self.declare_parameter
+        p = functools.partial(declare_described, self)  # bad start-up values: logged, defaults
         out = p('output', '', descriptor(
             "bag directory; '' = rosbag2_<date-time> in the working directory",
             read_only=True)).value

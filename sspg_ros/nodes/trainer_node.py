@@ -12,6 +12,7 @@ logged with the reason, counted, and skipped; the node stays up. The learner is 
 
 from __future__ import annotations
 
+import functools
 import json
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -27,6 +28,7 @@ from sspg_ros.data.pacing import PaidTracker
 from sspg_ros.envs import make_env
 from sspg_ros.errors import SspgError
 from sspg_ros.ros.common import (
+    declare_described,
     descriptor,
     diagnostics,
     labelled_msg,
@@ -44,7 +46,7 @@ class TrainerNode(Node):
 
     def __init__(self) -> None:
         super().__init__('trainer_node')
-        p = self.declare_parameter
+        p = functools.partial(declare_described, self)  # bad start-up values: logged, defaults
         self.bags = list(p('bags', [''], descriptor(
             'bag directories or .mcap files to train on', read_only=True)).value)
         self.bags = [b for b in self.bags if b]

@@ -23,6 +23,7 @@ from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+import rclpy.parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -222,6 +223,19 @@ def declare(
         f'using the default {default!r}'
     )
     return node.declare_parameter(name, default, desc, ignore_override=True).value
+
+
+def declare_described(
+    node: Node, name: str, default: Any, desc: ParameterDescriptor
+) -> rclpy.parameter.Parameter:
+    """``declare`` with the ranges of a ParameterDescriptor; return the declared parameter."""
+    ints, floats = desc.integer_range, desc.floating_point_range
+    declare(
+        node, name, default, desc.description, read_only=desc.read_only,
+        int_range=(ints[0].from_value, ints[0].to_value) if ints else None,
+        float_range=(floats[0].from_value, floats[0].to_value) if floats else None,
+    )
+    return node.get_parameter(name)
 
 
 def array_msg(values: Sequence[float], label: str = '') -> Float64MultiArray:
