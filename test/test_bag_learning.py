@@ -106,7 +106,7 @@ def test_bad_bags_are_refused_or_skipped_and_counted(tmp_path):
     raw = good.read_bytes()
     # truncated: no footer
     (tmp_path / 'cut.mcap').write_bytes(raw[: len(raw) // 2])
-    with pytest.raises(BagError, match='no MCAP footer'):
+    with pytest.raises(BagError, match='an MCAP file without its footer'):
         read_transitions([tmp_path / 'cut.mcap'])
     # corrupted inside a chunk: that chunk fails its CRC and is skipped, the rest is read
     with open(good, 'rb') as fh:

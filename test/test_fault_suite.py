@@ -221,3 +221,20 @@ def test_trainer_and_recorder_replace_absurd_start_up_values(
     for name in ('chunk_size_kb', 'max_bag_duration_s'):
         assert f'parameter {name}=' in recorder.output(), name
     assert recorder.alive()
+
+
+def test_throttled_logging_takes_two_severities_from_one_caller(domain):
+    """One Throttle logs warnings and errors (rclpy refuses a call site changing severity)."""
+    from rclpy.node import Node
+    from sspg_ros.ros.common import Throttle
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    try:
+        node = Node('throttle_check', context=context)
+        warn = Throttle(node)
+        for kind, level in (('a', 'warn'), ('b', 'error'), ('c', 'info'), ('d', 'warn')):
+            warn(kind, f'problem {kind}', level)
+        node.destroy_node()
+    finally:
+        context.try_shutdown()

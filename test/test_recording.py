@@ -176,7 +176,7 @@ def test_killed_recorder_is_recovered_up_to_the_last_chunk(
     rec.wait(30)
     sim.stop()
     expected = _as_transitions(live)
-    with pytest.raises(BagError, match='no MCAP footer'):
+    with pytest.raises(BagError, match='an MCAP file without its footer'):
         read_transitions([bag])
     tool = install / 'lib' / 'sspg_ros' / 'sspg_bag_recover'
     out = subprocess.run([str(tool), str(bag)], capture_output=True, text=True, timeout=120)
