@@ -18,6 +18,11 @@ def oversubscription_note(threads: int, load: float) -> str | None:
 # The process harness lives with the tests (test/harness.py); the benchmarks reuse it.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
 os.environ.setdefault('SSPG_DOMAINS', '101,100')  # domains 101-200: never a test's
-from harness import colcon_install, next_domain, Probe, Process, ros_env  # noqa: E402,I100
+from harness import (  # noqa: E402,I100
+    colcon_install, diagnostic_values, next_domain, Probe, Process, ros_env,
+)
 
-__all__ = ['colcon_install', 'next_domain', 'oversubscription_note', 'Probe', 'Process', 'ros_env']
+__all__ = [
+    'colcon_install', 'diagnostic_values', 'next_domain', 'oversubscription_note', 'Probe',
+    'Process', 'ros_env',
+]

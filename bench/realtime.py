@@ -24,21 +24,13 @@ import json
 from pathlib import Path
 import tempfile
 
-from _common import colcon_install, next_domain, Probe, Process
+from _common import colcon_install, diagnostic_values, next_domain, Probe, Process
 from diagnostic_msgs.msg import DiagnosticArray
 import rclpy.qos
 
 REPO = Path(__file__).resolve().parents[1]
 TASK = 'Hopper-v5'
-
-
-def status(diags: list, name: str) -> dict[str, str]:
-    """Return the newest status ``name`` as a dict."""
-    for arr in diags[::-1]:
-        for s in arr.status:
-            if s.name == name:
-                return {kv.key: kv.value for kv in s.values}
-    return {}
+TRAINER = 'trainer_node: trainer'
 
 
 def run_case(install: Path, period_ms: float, deadline_ms: float, trainer: bool,
@@ -60,17 +52,17 @@ def run_case(install: Path, period_ms: float, deadline_ms: float, trainer: bool,
                              {'env': TASK, 'mode': 'realtime', 'period_ms': period_ms},
                              domain, work))
         sim = 'sim_bridge: simulation'
-        probe.wait_for(lambda: 'action_latency_p50_ms' in status(diags, sim), 120,
+        probe.wait_for(lambda: 'action_latency_p50_ms' in diagnostic_values(diags, sim), 120,
                        'the first actions')
         if trainer:
-            probe.wait_for(lambda: int(status(diags, 'trainer_node: trainer').get('updates', 0))
+            probe.wait_for(lambda: int(diagnostic_values(diags, TRAINER).get('updates', 0))
                            > 0, 120, 'the trainer to update')
-        start = dict(status(diags, sim))
+        start = dict(diagnostic_values(diags, sim))
         n = len(diags)
         probe.wait_for(lambda: len(diags) >= n + 3 * int(seconds), 10 * seconds + 60,
                        f'{seconds:.0f} s of diagnostics')
-        end = status(diags, sim)
-        pol = status(diags, 'policy_node: policy')
+        end = diagnostic_values(diags, sim)
+        pol = diagnostic_values(diags, 'policy_node: policy')
         steps = int(end['steps']) - int(start['steps'])
         late = int(end['late']) - int(start['late'])
         held = int(end['held']) - int(start['held'])
@@ -86,7 +78,7 @@ def run_case(install: Path, period_ms: float, deadline_ms: float, trainer: bool,
             'steps_histogram': pol['steps_histogram'],
         }
         if trainer:
-            out['trainer_updates'] = int(status(diags, 'trainer_node: trainer')['updates'])
+            out['trainer_updates'] = int(diagnostic_values(diags, TRAINER)['updates'])
         return out
     finally:
         for p in reversed(procs):

@@ -79,6 +79,15 @@ def next_domain() -> int:
     return _FIRST + next(_domains) % _COUNT
 
 
+def diagnostic_values(arrays: list[Any], name: str) -> dict[str, str]:
+    """Return the key-values of the newest DiagnosticStatus called ``name`` ({} if none yet)."""
+    for arr in arrays[::-1]:
+        for st in arr.status:
+            if st.name == name:
+                return {kv.key: kv.value for kv in st.values}
+    return {}
+
+
 class Process:
     """An installed executable run with --ros-args; output goes to a log file."""
 

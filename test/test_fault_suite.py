@@ -9,7 +9,7 @@ import json
 import shutil
 
 from diagnostic_msgs.msg import DiagnosticArray
-from harness import Process
+from harness import diagnostic_values, Process
 import numpy as np
 import rclpy.qos
 from sspg_ros.ros.common import array_msg, CONTROL_QOS, LATCHED_QOS
@@ -69,11 +69,7 @@ def test_policy_node_survives_bad_observations_parameters_and_checkpoints(
         probe.wait_for(lambda: len(actions) > n, 60, f'an action for good observation {i}')
 
     def policy_status():
-        for arr in diags[::-1]:
-            for s in arr.status:
-                if s.name == 'policy_node: policy':
-                    return {kv.key: kv.value for kv in s.values}
-        return {}
+        return diagnostic_values(diags, 'policy_node: policy')
 
     good_action()
     for k, (data, says) in enumerate(BAD_OBSERVATIONS):
@@ -179,11 +175,7 @@ def test_a_killed_policy_node_leaves_the_safe_action_and_a_new_one_resumes(
     first.proc.wait()
 
     def held():
-        for arr in diags[::-1]:
-            for s in arr.status:
-                if s.name == 'sim_bridge: simulation':
-                    return int({kv.key: kv.value for kv in s.values}['held'])
-        return 0
+        return int(diagnostic_values(diags, 'sim_bridge: simulation').get('held', 0))
 
     probe.wait_for(lambda: held() >= 3, 60, 'sim_bridge holding the safe action')
     procs.append(Process(install, 'policy_node', ckpt, domain, tmp_path))

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from ament_index_python.packages import get_package_prefix
 from diagnostic_msgs.msg import DiagnosticArray
-from harness import Probe, Process
+from harness import diagnostic_values, Probe, Process
 import numpy as np
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
@@ -364,11 +364,7 @@ def test_a_swap_replaces_the_weights_and_keeps_memories_and_n_hat(
     assert np.allclose([a.data[0] for a in actions[-15:]], 1.5, atol=1e-3)
 
     def policy_status():
-        for arr in diags[::-1]:
-            for s in arr.status:
-                if s.name == 'policy_node: policy':
-                    return {kv.key: kv.value for kv in s.values}
-        return {}
+        return diagnostic_values(diags, 'policy_node: policy')
 
     probe.wait_for(lambda: policy_status().get('actions') == '45', 30, 'diagnostics of 45')
     assert policy_status()['n_hat'] == repr(reference.steps.mean) != repr(9.5)

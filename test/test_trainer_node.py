@@ -12,7 +12,7 @@ import signal
 from types import SimpleNamespace
 
 from diagnostic_msgs.msg import DiagnosticArray
-from harness import Process
+from harness import diagnostic_values, Process
 import rclpy.qos
 from sspg_ros.config import load_config
 from sspg_ros.core.checkpoint import load_actor
@@ -27,6 +27,7 @@ from std_msgs.msg import Float64, Float64MultiArray, Int32, String
 from test_bag_learning import _random_transitions, write_foreign_bag
 
 TASK = 'InvertedPendulum-v5'
+SIM, TRAINER = 'sim_bridge: simulation', 'trainer_node: trainer'
 
 
 def _preset(install):
@@ -142,11 +143,7 @@ def test_n_hat_reaches_the_learner_with_the_recorded_experience(
     probe.wait_for(lambda: len(live) == total, 60, f'{total} transitions')
 
     def status(name):
-        for arr in diags[::-1]:
-            for s in arr.status:
-                if s.name == name:
-                    return {kv.key: kv.value for kv in s.values}
-        return {}
+        return diagnostic_values(diags, name)
 
     probe.wait_for(lambda: status('policy_node: policy').get('actions') == str(total), 60,
                    f'policy_node to report {total} actions')
@@ -164,14 +161,6 @@ def test_n_hat_reaches_the_learner_with_the_recorded_experience(
     assert all(k >= 2 for k in steps)  # adaptive exploration decisions: k >= min_steps
     assert feed.learner.steps.mean == node_n_hat != cfg.reasoning.initial_steps
     assert feed.learner.steps.train_length == math.ceil(node_n_hat)
-
-
-def _status(diags, name):
-    for arr in diags[::-1]:
-        for s in arr.status:
-            if s.name == name:
-                return {kv.key: kv.value for kv in s.values}
-    return {}
 
 
 def test_sim_bridge_waits_for_the_learner_and_not_without_pacing(
@@ -193,18 +182,18 @@ def test_sim_bridge_waits_for_the_learner_and_not_without_pacing(
     procs.append(sim)
     probe.wait_for(lambda: len(records) == 1, 120, 'the first transition')
     # unpaid, it holds: two diagnostics later it still has taken one step
-    probe.wait_for(lambda: _status(diags, 'sim_bridge: simulation').get('unpaid') == '1', 30,
+    probe.wait_for(lambda: diagnostic_values(diags, SIM).get('unpaid') == '1', 30,
                    'sim_bridge reporting one unpaid transition')
     seen = len(diags)
     probe.wait_for(lambda: len(diags) >= seen + 2, 30, 'two more diagnostics')
-    assert len(records) == 1 and _status(diags, 'sim_bridge: simulation')['paced'] == 'True'
+    assert len(records) == 1 and diagnostic_values(diags, SIM)['paced'] == 'True'
     for i in range(1, 20):  # each payment releases exactly one more step
         t = transition.decode(records[-1].layout.dim, records[-1].data)
         tracker.received((t.episode, t.step), i)
         tracker.advance(i)
         report(i)
         probe.wait_for(lambda: len(records) == i + 1, 30, f'step {i + 1} after payment {i}')
-    assert float(_status(diags, 'sim_bridge: simulation').get('learner_wait_s', '0')) >= 0.0
+    assert float(diagnostic_values(diags, SIM).get('learner_wait_s', '0')) >= 0.0
     sim.stop()
     # without pacing the same unpaying learner does not hold it
     records.clear()
@@ -238,9 +227,9 @@ def test_live_trainer_sets_the_pace_and_holds_the_ratio(install, domain, probe, 
     # the simulator is never more than one transition ahead of what the learner paid for
     last = fields[-1]
     assert len(live) <= last['transitions'] + 2
-    sim = _status(diags, 'sim_bridge: simulation')
+    sim = diagnostic_values(diags, SIM)
     assert sim.get('paced') == 'True' and float(sim['learner_wait_s']) > 0.0
-    probe.wait_for(lambda: float(_status(diags, 'trainer_node: trainer').get('ratio', 0)) >= 0.9,
+    probe.wait_for(lambda: float(diagnostic_values(diags, TRAINER).get('ratio', 0)) >= 0.9,
                    30, 'the trainer to report its ratio')
 
 
