@@ -378,13 +378,16 @@ def test_node_names_stay_unique_under_a_node_name_remap(install, domain, probe, 
                   domain, tmp_path, extra=['-r', '__node:=my_policy', '-r', 'action:=cmd'])
     sim = Process(install, 'sim_bridge', {'env': TASK, 'episodes': 1, 'seed': 1},
                   domain, tmp_path, extra=['-r', '__node:=my_sim', '-r', 'action:=cmd'])
-    procs += [pol, sim]
-    want = {'my_policy', 'my_policy_control', 'my_sim', 'my_sim_control'}
+    rec = Process(install, 'recorder', {'output': str(tmp_path / 'bag')}, domain, tmp_path,
+                  extra=['-r', '__node:=my_rec'])
+    procs += [pol, sim, rec]
+    want = {'my_policy', 'my_policy_control', 'my_sim', 'my_sim_control', 'my_rec',
+            'my_rec_readers'}
     probe.wait_for(lambda: want <= set(probe.node.get_node_names()), 120, f'the nodes {want}')
     names = [n for n in probe.node.get_node_names() if n.startswith('my_')]
     assert sorted(names) == sorted(want), names
     # the topic remap still reaches the control subscription: the loop runs on /cmd
     probe.wait_for(lambda: returns, 120, 'an episode over the remapped action topic')
     assert sim.wait(60) == 0, sim.output()
-    for p in (pol, sim):
+    for p in (pol, sim, rec):
         assert 'already registered' not in p.output() and 'share an exact name' not in p.output()

@@ -16,6 +16,7 @@ SIGKILL, ``sspg_bag_recover`` restores everything up to the last complete chunk.
 from __future__ import annotations
 
 import functools
+import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -27,6 +28,7 @@ from sspg_ros.ros.common import (
     declare_described,
     descriptor,
     diagnostics,
+    helper_arguments,
     message_class,
     qos_profile,
     run_node,
@@ -91,7 +93,8 @@ class Recorder(Node):
         self.count = 0
         # readers on a node no executor spins: drained in batches by self.drain
         self.readers = Node(f'{self.get_name()}_readers', namespace=self.get_namespace(),
-                            context=self.context, start_parameter_services=False)
+                            context=self.context, start_parameter_services=False,
+                            cli_args=helper_arguments(sys.argv), use_global_arguments=False)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_timer(0.02, self.drain)
         self.create_timer(0.1, self.discover)

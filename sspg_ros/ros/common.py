@@ -63,6 +63,37 @@ def quiet_publisher(node: Node, msg_type: Any, topic: str, qos: Any) -> Any:
     )
 
 
+_PROCESS_WIDE_WITH_VALUE = ('--log-level', '--log-config-file', '-e', '--enclave')
+
+
+def helper_arguments(argv: list[str]) -> list[str]:
+    """
+    Return the ROS arguments in ``argv`` without the remaps of the node's name (``__node``).
+
+    Topic remaps, parameters and the namespace still reach the helper node.
+    """
+    out, inside, i = [], False, 0
+    while i < len(argv):
+        a = argv[i]
+        if a == '--ros-args':
+            inside = True
+        elif a == '--':
+            inside = False
+        elif inside and a in ('-r', '--remap') and i + 1 < len(argv):
+            rule = argv[i + 1]
+            if rule.split(':=')[0].rpartition(':')[2] not in ('__node', '__name'):
+                out += [a, rule]
+            i += 2
+            continue
+        elif inside and a in _PROCESS_WIDE_WITH_VALUE:  # logging and enclave: the context's
+            i += 2
+            continue
+        elif inside and not a.startswith(('--enable-', '--disable-')):
+            out.append(a)
+        i += 1
+    return ['--ros-args', *out] if out else []
+
+
 def make_executor() -> Executor:
     """
     Return a single-threaded executor.
@@ -90,6 +121,9 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:  # noqa: B902 - a callback that raced the shutdown is no failure
+        if node is None or node.context.ok():
+            raise
     finally:
         if node is not None:
             close = getattr(node, 'close', None)

@@ -20,6 +20,7 @@ from typing import Any, Callable
 
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from sspg_ros.ros.common import helper_arguments
 
 
 class FastSubscription:
@@ -108,37 +109,6 @@ class FastSubscription:
         self.guard.trigger()
         self.thread.join(timeout=5)
         self.helper.destroy_node()
-
-
-_PROCESS_WIDE_WITH_VALUE = ('--log-level', '--log-config-file', '-e', '--enclave')
-
-
-def helper_arguments(argv: list[str]) -> list[str]:
-    """
-    Return the ROS arguments in ``argv`` without the remaps of the node's name (``__node``).
-
-    Topic remaps, parameters and the namespace still reach the helper node.
-    """
-    out, inside, i = [], False, 0
-    while i < len(argv):
-        a = argv[i]
-        if a == '--ros-args':
-            inside = True
-        elif a == '--':
-            inside = False
-        elif inside and a in ('-r', '--remap') and i + 1 < len(argv):
-            rule = argv[i + 1]
-            if rule.split(':=')[0].rpartition(':')[2] not in ('__node', '__name'):
-                out += [a, rule]
-            i += 2
-            continue
-        elif inside and a in _PROCESS_WIDE_WITH_VALUE:  # logging and enclave: the context's
-            i += 2
-            continue
-        elif inside and not a.startswith(('--enable-', '--disable-')):
-            out.append(a)
-        i += 1
-    return ['--ros-args', *out] if out else []
 
 
 def spin_ms_descriptor_text(topic: str) -> str:
