@@ -212,13 +212,21 @@ class TrainerNode(Node):
             return
         try:
             t = transition.decode(msg.layout.dim, msg.data)
-            self.feed.add_live(t, spec, "topic 'transition'")
-        except SspgError as e:
+        except SspgError as e:  # no tag to pay for: a pacing simulator times out once
             self.rejected_live += 1
             self.get_logger().error(f"topic 'transition': {e}", throttle_duration_sec=5.0)
             return
+        try:
+            self.feed.add_live(t, spec, "topic 'transition'")
+        except SspgError as e:  # refused, but paid for: nothing waits on it
+            self.rejected_live += 1
+            self.get_logger().error(str(e), throttle_duration_sec=5.0)
         lr = self.feed.learner
-        assert lr is not None
+        if lr is None:
+            self.paid.received((t.episode, t.step), 0)
+            if self.paid.advance(0):
+                self.publish_progress()
+            return
         self.paid.received((t.episode, t.step), lr.num_updates + lr.schedule.budget)
         if lr.schedule.budget:  # run what it earned now: the simulator is waiting for it
             self.train()
