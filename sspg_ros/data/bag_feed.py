@@ -103,16 +103,9 @@ class BagFeed:
                 read.wrong_size += 1
                 continue
             rows.append(t)
-        if self.learner is None:
-            self.learner = Learner(
-                self.cfg, spec, learning_starts=self.learning_starts, device=self.device
-            )
-        lr = self.learner
+        lr = self._learner_for(spec)
         for t in rows:
-            lr.add(
-                t.observation, t.action, t.reward, t.next_observation, t.terminated,
-                t.truncated, t.reasoning_steps,
-            )
+            self._add(t)
         if any(t.reasoning_steps is None for t in rows):
             self.log(
                 f'{path}: records without reasoning_steps (recorded before sspg_ros carried '
@@ -129,27 +122,43 @@ class BagFeed:
 
         Raises BagError naming ``where`` for a record of another task or other sizes.
         """
+        self._check_task(spec, where)
+        if len(t.observation) != spec.obs_dim or len(t.action) != spec.action_dim:
+            raise BagError(
+                f'{where}: record with observation size {len(t.observation)} and action size '
+                f'{len(t.action)}; {spec.task} has {spec.obs_dim} and {spec.action_dim}'
+            )
+        self._learner_for(spec)
+        self._add(t)
+        self.summary.transitions += 1
+
+    def _learner_for(self, spec: EnvSpec) -> Learner:
+        """Return the learner, built for ``spec`` the first time a task is known."""
+        if self.learner is None:
+            self.learner = Learner(
+                self.cfg, spec, learning_starts=self.learning_starts, device=self.device
+            )
+        return self.learner
+
+    def _add(self, t: Transition) -> None:
+        assert self.learner is not None
+        self.learner.add(
+            t.observation, t.action, t.reward, t.next_observation, t.terminated, t.truncated,
+            t.reasoning_steps,
+        )
+
+    def _check_task(self, spec: EnvSpec, where: str) -> None:
+        """Refuse experience of another task than the learner's, naming ``where``."""
         mine = self.spec or spec
         if (spec.task, spec.obs_dim, spec.action_high) != (
             mine.task, mine.obs_dim, mine.action_high
         ):
             raise BagError(
-                f'{where}: record of task {spec.task}, but this trainer learns {mine.task}'
+                f'{where}: recorded on task {spec.task} (obs {spec.obs_dim}, action '
+                f'{spec.action_dim}) but this trainer learns {mine.task} (obs '
+                f'{mine.obs_dim}, action {mine.action_dim}); bags from different '
+                'tasks are not mixed'
             )
-        if len(t.observation) != mine.obs_dim or len(t.action) != mine.action_dim:
-            raise BagError(
-                f'{where}: record with observation size {len(t.observation)} and action size '
-                f'{len(t.action)}; {mine.task} has {mine.obs_dim} and {mine.action_dim}'
-            )
-        if self.learner is None:
-            self.learner = Learner(
-                self.cfg, spec, learning_starts=self.learning_starts, device=self.device
-            )
-        self.learner.add(
-            t.observation, t.action, t.reward, t.next_observation, t.terminated, t.truncated,
-            t.reasoning_steps,
-        )
-        self.summary.transitions += 1
 
     def _spec_for(self, bag: BagFile, fallback: EnvSpec | None) -> EnvSpec:
         if bag.environment is not None:
@@ -162,16 +171,7 @@ class BagFeed:
             raise BagError(
                 f'{bag.path}: no environment record; name the task (trainer parameter env)'
             )
-        mine = self.spec or spec
-        if spec.task != mine.task or spec.obs_dim != mine.obs_dim or (
-            spec.action_high != mine.action_high
-        ):
-            raise BagError(
-                f'{bag.path}: recorded on task {spec.task} (obs {spec.obs_dim}, action '
-                f'{spec.action_dim}) but this trainer learns {mine.task} (obs '
-                f'{mine.obs_dim}, action {mine.action_dim}); bags from different '
-                'tasks are not mixed'
-            )
+        self._check_task(spec, str(bag.path))
         return spec
 
     def _merge(self, s: ReadSummary) -> None:

@@ -69,12 +69,12 @@ BUDGET_PARAMS = {
     'psrf_threshold': (
         1.1,
         'stop reasoning once the PSRF is below this (> 1)',
-        {'float_range': (1.0, 100.0), 'dynamic_typing': True},
+        {'float_range': (1.0, 100.0)},
     ),
     'deadline_ms': (
         0.0,
         'wall-clock budget per decision, after which the current beliefs are ' 'used; 0: none',
-        {'float_range': (0.0, 10000.0), 'dynamic_typing': True},
+        {'float_range': (0.0, 10000.0)},
     ),
     'num_chains': (
         0,
@@ -112,7 +112,7 @@ class PolicyNode(Node):
         self.warmup_rng: np.random.Generator | None = None
         spin_ms = self._declare(
             'spin_ms', 0.0, spin_ms_descriptor_text('observation'),
-            read_only=True, float_range=(0.0, 1000.0), dynamic_typing=True,
+            read_only=True, float_range=(0.0, 1000.0),
         )
         values = {
             name: self._declare(name, default, text, **kw)
@@ -167,7 +167,6 @@ class PolicyNode(Node):
 
     def _declare(self, name: str, default: object, text: str, **kw: object) -> object:
         """Declare a parameter; an invalid start-up value is logged and replaced by the default."""
-        kw.pop('dynamic_typing', None)  # doubles take integer literals (ros.common.declare)
         return declare(self, name, default, text, **kw)
 
     # ----- checkpoints -----
@@ -262,7 +261,6 @@ class PolicyNode(Node):
         try:
             for key, value in changes.items():  # the start-up check, whatever the literal's type
                 default, _, kw = BUDGET_PARAMS[key]
-                kw = {k: v for k, v in kw.items() if k != 'dynamic_typing'}
                 problem = check_value(value, default, **kw)
                 if problem:
                     raise ValueError(f'{key}={value!r}: {problem}')

@@ -16,7 +16,6 @@ SIGKILL, ``sspg_bag_recover`` restores everything up to the last complete chunk.
 from __future__ import annotations
 
 import functools
-import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -28,7 +27,7 @@ from sspg_ros.ros.common import (
     declare_described,
     descriptor,
     diagnostics,
-    helper_arguments,
+    helper_node,
     message_class,
     qos_profile,
     run_node,
@@ -92,9 +91,7 @@ class Recorder(Node):
         self.subscribed: dict[str, object] = {}
         self.count = 0
         # readers on a node no executor spins: drained in batches by self.drain
-        self.readers = Node(f'{self.get_name()}_readers', namespace=self.get_namespace(),
-                            context=self.context, start_parameter_services=False,
-                            cli_args=helper_arguments(sys.argv), use_global_arguments=False)
+        self.readers = helper_node(self, 'readers')
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_timer(0.02, self.drain)
         self.create_timer(0.1, self.discover)

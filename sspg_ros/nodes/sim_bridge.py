@@ -52,8 +52,11 @@ from std_msgs.msg import Bool, Float64, Float64MultiArray, Int32, String
 from std_srvs.srv import Trigger
 
 
-TIMEOUT_RANGE = (1.0, 1e6)  # action_timeout_ms
-PACING_TIMEOUT_RANGE = (0.1, 1e6)  # pacing_timeout_s
+# the parameters that may change while running: name -> (attribute, default, range)
+LIVE_PARAMS = {
+    'action_timeout_ms': ('timeout', 1000.0, (1.0, 1e6)),
+    'pacing_timeout_s': ('pacing_timeout', 30.0, (0.1, 1e6)),
+}
 
 
 def _locked(method: Callable) -> Callable:
@@ -87,9 +90,9 @@ class SimBridge(Node):
                   int_range=(1, 1_000_000))
         self.episodes = p('episodes', 0, 'stop after this many episodes (0: never)',
                           read_only=True, int_range=(0, 1_000_000))
-        self.timeout = p('action_timeout_ms', 1000.0,
+        self.timeout = p('action_timeout_ms', LIVE_PARAMS['action_timeout_ms'][1],
                          'hold the safe action if no action arrives within this time',
-                         float_range=TIMEOUT_RANGE)
+                         float_range=LIVE_PARAMS['action_timeout_ms'][2])
         self.wait_for_subscribers = p(
             'wait_for_subscribers', 0,
             "lockstep: before the first step, also wait until 'transition' has this many "
@@ -116,9 +119,9 @@ class SimBridge(Node):
             read_only=True, float_range=(0.0, 10000.0),
         )
         self.pacing_timeout = p(
-            'pacing_timeout_s', 30.0,
+            'pacing_timeout_s', LIVE_PARAMS['pacing_timeout_s'][1],
             'stop waiting for a learner that has not reported for this long (logged)',
-            float_range=PACING_TIMEOUT_RANGE,
+            float_range=LIVE_PARAMS['pacing_timeout_s'][2],
         )
         self.sim = EnvStepper(make_env(env_id, limit), seed)
         spec = self.sim.env.spec
@@ -193,22 +196,17 @@ class SimBridge(Node):
 
     def on_parameters(self, params: list) -> SetParametersResult:
         """Apply a valid action_timeout_ms or pacing_timeout_s; refuse anything else with why."""
-        live = {'action_timeout_ms': (1000.0, TIMEOUT_RANGE),
-                'pacing_timeout_s': (30.0, PACING_TIMEOUT_RANGE)}
-        for prm in params:
-            if prm.name in live:
-                default, bounds = live[prm.name]
-                problem = check_value(prm.value, default, float_range=bounds)
-                if problem:
-                    return SetParametersResult(
-                        successful=False, reason=f'{prm.name}={prm.value!r}: {problem}'
-                    )
+        live = [prm for prm in params if prm.name in LIVE_PARAMS]
+        for prm in live:
+            _, default, bounds = LIVE_PARAMS[prm.name]
+            problem = check_value(prm.value, default, float_range=bounds)
+            if problem:
+                return SetParametersResult(
+                    successful=False, reason=f'{prm.name}={prm.value!r}: {problem}'
+                )
         with self.lock:
-            for prm in params:
-                if prm.name == 'action_timeout_ms':
-                    self.timeout = float(prm.value)
-                elif prm.name == 'pacing_timeout_s':
-                    self.pacing_timeout = float(prm.value)
+            for prm in live:
+                setattr(self, LIVE_PARAMS[prm.name][0], float(prm.value))
         return SetParametersResult(successful=True)
 
     # ----- stepping -----

@@ -250,12 +250,10 @@ class TrainerNode(Node):
             return
         lr = self.feed.learner
         if lr is None:
-            if one_shot and not self.waiting:
+            if one_shot:  # scan() has refused or ingested every listed file by now
                 self.get_logger().error(f'no usable bag among {self.bags}: nothing to train on')
                 self.finish()
             return
-        if one_shot and self.waiting:
-            return  # listed files are still being written
         if one_shot and self.updates:  # the total wins over what the transitions earned
             lr.schedule.budget = max(0, self.updates - lr.num_updates)
         if not lr.ready() or (one_shot and len(lr.replay) < lr.cfg.agent.batch_size):

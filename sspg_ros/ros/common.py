@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import sys
 import time
 from typing import Any, Callable, Sequence
 
@@ -92,6 +93,24 @@ def helper_arguments(argv: list[str]) -> list[str]:
             out.append(a)
         i += 1
     return ['--ros-args', *out] if out else []
+
+
+def helper_node(node: Node, suffix: str) -> Node:
+    """
+    Create ``<node>_<suffix>`` beside ``node``: a node for entities no executor spins.
+
+    It gets the process's ROS arguments minus node-name remaps, so under ``ros2 launch``
+    (``-r __node:=<name>``) it does not take the node's name too; it has no parameter services
+    (nothing would answer them).
+    """
+    return Node(
+        f'{node.get_name()}_{suffix}',
+        namespace=node.get_namespace(),
+        context=node.context,
+        start_parameter_services=False,
+        cli_args=helper_arguments(sys.argv),
+        use_global_arguments=False,
+    )
 
 
 def make_executor() -> Executor:

@@ -13,14 +13,13 @@ timers) stays on the normal executor. The wait set is the one rclpy's executor i
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
 from typing import Any, Callable
 
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from sspg_ros.ros.common import helper_arguments
+from sspg_ros.ros.common import helper_node
 
 
 class FastSubscription:
@@ -36,16 +35,7 @@ class FastSubscription:
         spin_s: float = 0.0,
         **kwargs: Any,
     ) -> None:
-        # The process's own ROS arguments minus node-name remaps: under `ros2 launch`
-        # (`-r __node:=<name>`) the helper would otherwise take the node's name too.
-        self.helper = Node(
-            f'{node.get_name()}_control',
-            namespace=node.get_namespace(),
-            context=node.context,
-            start_parameter_services=False,
-            cli_args=helper_arguments(sys.argv),
-            use_global_arguments=False,
-        )
+        self.helper = helper_node(node, 'control')
         self.context = node.context
         self.sub = self.helper.create_subscription(msg_type, topic, lambda _: None, qos, **kwargs)
         self.guard = self.helper.create_guard_condition(lambda: None)
