@@ -160,45 +160,69 @@ class Agent:
         """
         One critic step, optionally followed by actor and α steps, then Polyak.
 
-        Spec §6.1, §11 ordering.
+        Spec §6.1, §11 ordering. Each phase is a method of its own, so a profiler
+        (``bench/train_cost.py``) and the numerics test can take them one at a time.
         """
         a = self.cfg.agent
-        steps = self.actor.steps
         alpha = self.alpha
+        self._project()
+        y, next_action = self._target(batch, alpha)
+        metrics = self._critic_step(batch, y)
+        if update_actor:
+            b0 = next_action if a.actor_chain_init == 'target_chain' else batch.action
+            loss, logp = self._actor_forward(batch.obs, b0, alpha)
+            self._actor_backward(loss)
+            metrics.update(actor_loss=loss.detach(), log_prob=logp.detach().mean(), alpha=alpha)
+            if a.learn_alpha:
+                metrics['alpha_loss'] = self._alpha_step(logp)
+        self._polyak()
+        self.num_updates += 1
+        return metrics
+
+    def _project(self) -> None:
+        """Spectral-norm projection of every network whose weights changed (spec §2.2)."""
         for net in (self.policy.body, self.critic.body, self.target.body):
             net.ensure_projected()
-        # §6.3 target: chain at s′ from the replay action, last belief, mixture log-density,
-        # penalised target.
-        with torch.no_grad():
-            chain = rollout(
-                self.policy, batch.next_obs, batch.action, steps.target_length, self.train_gen
-            )
-            next_action = chain.beliefs[:, -1]
-            if a.unbiased_logprobs and steps.target_length > 1:
-                next_logp = mixture_log_prob(chain.u, chain.mu, chain.log_std, True)[:, -1]
-            else:  # only the last draw's row of the [L, L] matrix is needed
-                next_logp = mixture_log_prob(chain.u[:, -1:], chain.mu, chain.log_std)[:, 0]
-            next_v = losses.penalised_value(
-                self.target(batch.next_obs, next_action), a.target_penalty
-            )
-            y = losses.td_target(batch.reward, batch.terminated, next_v, next_logp, alpha, a.gamma)
+
+    @torch.no_grad()
+    def _target(self, batch: Batch, alpha: Tensor) -> tuple[Tensor, Tensor]:
+        """
+        TD target y and the target chain's last belief (spec §6.3).
+
+        Chain at s′ from the replay action, last belief, mixture log-density, penalised target.
+        """
+        a = self.cfg.agent
+        length = self.actor.steps.target_length
+        chain = rollout(self.policy, batch.next_obs, batch.action, length, self.train_gen)
+        next_action = chain.beliefs[:, -1]
+        if a.unbiased_logprobs and length > 1:
+            next_logp = mixture_log_prob(chain.u, chain.mu, chain.log_std, True)[:, -1]
+        else:  # only the last draw's row of the [L, L] matrix is needed
+            next_logp = mixture_log_prob(chain.u[:, -1:], chain.mu, chain.log_std)[:, 0]
+        next_v = losses.penalised_value(self.target(batch.next_obs, next_action), a.target_penalty)
+        y = losses.td_target(batch.reward, batch.terminated, next_v, next_logp, alpha, a.gamma)
+        return y, next_action
+
+    def _critic_loss(self, batch: Batch, y: Tensor) -> tuple[Tensor, Tensor]:
+        """Critic loss at the replay pairs (spec §6.3) and the Q values it came from."""
         q = self.critic(batch.obs, batch.action)
-        critic_loss = losses.critic_loss(q, y)
+        return losses.critic_loss(q, y), q
+
+    def _critic_step(self, batch: Batch, y: Tensor) -> dict[str, Tensor]:
+        """One Adam step of the critic ensemble towards y."""
+        critic_loss, q = self._critic_loss(batch, y)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
         self.critic.body.stale = True
-        metrics = {'critic_loss': critic_loss.detach(), 'q_mean': q.detach().mean()}
-        if update_actor:
-            b0 = next_action if a.actor_chain_init == 'target_chain' else batch.action
-            metrics.update(self._actor_step(batch.obs, b0, alpha))
-        losses.polyak_update(self._target_params, self._critic_params, a.polyak)
-        self.target.body.stale = True
-        self.num_updates += 1
-        return metrics
+        return {'critic_loss': critic_loss.detach(), 'q_mean': q.detach().mean()}
 
-    def _actor_step(self, s: Tensor, b0: Tensor, alpha: Tensor) -> dict[str, Tensor]:
-        """Actor loss through live, then frozen steps (§6.4); α loss on its log-probs (§6.6)."""
+    def _actor_forward(self, s: Tensor, b0: Tensor, alpha: Tensor) -> tuple[Tensor, Tensor]:
+        """
+        Actor loss through live, then frozen steps (§6.4) and the chain's log-probs (§6.5).
+
+        The critic is the one just stepped, projected again first (spec §11 ordering).
+        """
         a = self.cfg.agent
         length = self.actor.steps.train_length
         chain = rollout(
@@ -218,7 +242,11 @@ class Agent:
         v = losses.penalised_value(
             self.critic(s_rep, chain.beliefs, detached=True), a.actor_penalty
         )
-        actor_loss = losses.actor_loss(v, logp, alpha)
+        return losses.actor_loss(v, logp, alpha), logp
+
+    def _actor_backward(self, actor_loss: Tensor) -> None:
+        """Backward through the chain, clip, Adam step; the acting copy follows."""
+        a = self.cfg.agent
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         if a.actor_grad_clip > 0:
@@ -226,14 +254,19 @@ class Agent:
         self.actor_opt.step()
         self.policy.body.stale = True
         self._sync_actor()
-        out = {'actor_loss': actor_loss.detach(), 'log_prob': logp.detach().mean(), 'alpha': alpha}
-        if a.learn_alpha:
-            alpha_loss = losses.alpha_loss(self.log_alpha, logp, self.target_entropy)
-            self.alpha_opt.zero_grad(set_to_none=True)
-            alpha_loss.backward()
-            self.alpha_opt.step()
-            out['alpha_loss'] = alpha_loss.detach()
-        return out
+
+    def _alpha_step(self, logp: Tensor) -> Tensor:
+        """Temperature step on the actor chain's log-probs (spec §6.6); returns its loss."""
+        alpha_loss = losses.alpha_loss(self.log_alpha, logp, self.target_entropy)
+        self.alpha_opt.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        self.alpha_opt.step()
+        return alpha_loss.detach()
+
+    def _polyak(self) -> None:
+        """Target critics follow the online ones (spec §3.2)."""
+        losses.polyak_update(self._target_params, self._critic_params, self.cfg.agent.polyak)
+        self.target.body.stale = True
 
     # ----- state for checkpoints (safetensors tensors + JSON metadata) -----
 
