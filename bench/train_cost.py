@@ -424,7 +424,8 @@ def main() -> None:
                            'load_avg_at_start': load0, 'matmul_512_ms': matmul_ms, 'groups': []}
     for preset in args.presets:
         for threads in args.threads:
-            note = oversubscription_note(threads, os.getloadavg()[0])
+            # the load at start is other processes'; later it includes this one's own thread
+            note = oversubscription_note(threads, load0)
             if note:
                 print(note)
             rounds, block = (1, 2) if args.quick else (args.rounds, BLOCK[preset])

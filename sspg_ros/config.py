@@ -138,6 +138,12 @@ class AgentConfig:
     """
     unbiased_logprobs: bool = False
     """Leave the generating component out of the mixture log-density (spec §6.5)."""
+    max_train_chain: int | None = None
+    """
+    Cap on the training chains' length L (target and actor chains, and so the mixture's
+    components); None: L = ⌈N̂⌉, the paper's and the code's (spec §5.3). A cap bounds the update's
+    cost on a task whose N̂ grows; it changes the algorithm (docs/training.md).
+    """
     batch_size: int = 256
     """Minibatch size."""
 
@@ -241,6 +247,10 @@ def validate(cfg: Config) -> None:
         (a.init_alpha > 0.0, f'agent.init_alpha={a.init_alpha} must be > 0'),
         (a.chain_backprop >= -1, f'agent.chain_backprop={a.chain_backprop} must be >= -1'),
         (a.batch_size >= 1, f'agent.batch_size={a.batch_size} must be >= 1'),
+        (
+            a.max_train_chain is None or a.max_train_chain >= 1,
+            f'agent.max_train_chain={a.max_train_chain} must be >= 1 (or null: no cap)',
+        ),
         (
             n.hidden_dim >= 1 and n.num_blocks >= 1,
             f'network.hidden_dim={n.hidden_dim}, network.num_blocks={n.num_blocks} must be >= 1',

@@ -108,3 +108,29 @@ def test_losses_and_gradients_match_the_pinned_values(case):
     # the pins are not vacuous: every gradient group has non-zero entries
     assert all(float(v.abs().sum()) > 0 for k, v in expected.items() if 'critic_grad' in k)
     assert np.isfinite(float(expected[f'{case}.actor_loss'][0]))
+
+
+def test_max_train_chain_caps_both_training_chains():
+    """A cap of 3 at ⌈N̂⌉ = 7 computes what an uncapped learner at ⌈N̂⌉ = 3 computes."""
+    from sspg_ros.config import ConfigError
+
+    def agent(initial_steps, cap):
+        cfg = Config().replace('network', hidden_dim=64).replace('agent', batch_size=32,
+                                                                   num_critics=2,
+                                                                   max_train_chain=cap)
+        return Agent(cfg.replace('reasoning', initial_steps=initial_steps), SPEC)
+
+    capped, short, uncapped = agent(6.5, 3), agent(3.0, None), agent(6.5, None)
+    batch = _batch()
+    results = []
+    for ag in (capped, short, uncapped):
+        ag._project()
+        y, b = ag._target(batch, ag.alpha)
+        loss, logp = ag._actor_forward(batch.obs, b, ag.alpha)
+        results.append((y, loss, logp))
+    assert capped.actor.steps.train_length == 7 and results[0][2].shape == (32, 3)
+    for x, z in zip(results[0], results[1]):
+        assert torch.equal(x, z)
+    assert results[2][2].shape == (32, 7) and not torch.equal(results[0][0], results[2][0])
+    with pytest.raises(ConfigError, match='agent.max_train_chain=0'):
+        Config().replace('agent', max_train_chain=0)

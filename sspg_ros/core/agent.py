@@ -179,6 +179,11 @@ class Agent:
         self.num_updates += 1
         return metrics
 
+    def _chain_length(self, length: int) -> int:
+        """A training chain's length: ⌈N̂⌉ (spec §5.3), or ``agent.max_train_chain`` if lower."""
+        cap = self.cfg.agent.max_train_chain
+        return length if cap is None else min(length, cap)
+
     def _project(self) -> None:
         """Spectral-norm projection of every network whose weights changed (spec §2.2)."""
         for net in (self.policy.body, self.critic.body, self.target.body):
@@ -192,7 +197,7 @@ class Agent:
         Chain at s′ from the replay action, last belief, mixture log-density, penalised target.
         """
         a = self.cfg.agent
-        length = self.actor.steps.target_length
+        length = self._chain_length(self.actor.steps.target_length)
         chain = rollout(self.policy, batch.next_obs, batch.action, length, self.train_gen)
         next_action = chain.beliefs[:, -1]
         if a.unbiased_logprobs and length > 1:
@@ -224,7 +229,7 @@ class Agent:
         The critic is the one just stepped, projected again first (spec §11 ordering).
         """
         a = self.cfg.agent
-        length = self.actor.steps.train_length
+        length = self._chain_length(self.actor.steps.train_length)
         chain = rollout(
             self.policy,
             s,

@@ -45,6 +45,10 @@ def mixture_log_prob(u: Tensor, mu: Tensor, log_std: Tensor, unbiased: bool = Fa
     components.
     """
     length = mu.shape[-2]
+    if length == 1 and not unbiased:
+        # one component (SAC, or a chain of one): logsumexp over one term is that term and
+        # log 1 = 0, so this is the same number without the [B, N, L] detour
+        return gaussian_log_prob(u, mu, log_std) - tanh_log_det(u)
     dens = gaussian_log_prob(u.unsqueeze(-2), mu.unsqueeze(-3), log_std.unsqueeze(-3))  # [B, N, L]
     if unbiased:
         if length < 2 or u.shape[-2] != length:

@@ -141,21 +141,22 @@ class MLPEnsemble(nn.Module):
     def forward(self, x: Tensor, detached: bool = False) -> Tensor:
         """Evaluate all members; ``detached`` uses the frozen copy (grads reach inputs only)."""
         ws, bs, gs, betas = self.params(detached)
-        h = F.relu(_dense(x, ws[0], bs[0]))
+        # ReLU and the skip's add run in place on fresh matmul outputs (autograd keeps what it
+        # needs: a ReLU's output, never a matmul's); same numbers as out-of-place ops.
+        h = _dense(x, ws[0], bs[0]).relu_()
         if self.arch == 'modern':
             for i in range(len(gs)):
+                # LayerNorm's own affine would sum γ's gradient in another order (not bit-equal)
                 z = F.layer_norm(h, h.shape[-1:], eps=self.eps)
                 if h.dim() == 2:
                     z = torch.addcmul(betas[i][0], z, gs[i][0])
                 else:
                     z = torch.addcmul(betas[i], z, gs[i])
-                z = F.relu(_dense(z, ws[1 + 2 * i], bs[1 + 2 * i]))
-                h = h + _dense(
-                    z, ws[2 + 2 * i], bs[2 + 2 * i]
-                )  # identity skip, no ReLU after the add
+                z = _dense(z, ws[1 + 2 * i], bs[1 + 2 * i]).relu_()
+                h = _dense(z, ws[2 + 2 * i], bs[2 + 2 * i]).add_(h)  # identity skip, no ReLU
         else:
             for i in range(1, len(ws) - 1):
-                h = F.relu(_dense(h, ws[i], bs[i]))
+                h = _dense(h, ws[i], bs[i]).relu_()
         return _dense(h, ws[-1], bs[-1])
 
     @torch.no_grad()
@@ -169,8 +170,9 @@ class MLPEnsemble(nn.Module):
             w = self.weight[i]
             u = getattr(self, f'sn_u{j}')  # [K, 1, out]
             v = F.normalize(torch.bmm(u, w.transpose(1, 2)), dim=-1, eps=1e-12)  # [K, 1, in]
-            u_new = F.normalize(torch.bmm(v, w), dim=-1, eps=1e-12)  # [K, 1, out]
-            sigma = torch.bmm(torch.bmm(v, w), u_new.transpose(1, 2))  # [K, 1, 1]
+            vw = torch.bmm(v, w)  # [K, 1, out], used twice (the code computes it twice)
+            u_new = F.normalize(vw, dim=-1, eps=1e-12)
+            sigma = torch.bmm(vw, u_new.transpose(1, 2))  # [K, 1, 1]
             u.copy_(u_new)
             w.div_(sigma)
         self.stale = False
