@@ -75,7 +75,7 @@ PINNED = (2, 4, 8, 11)
 TARGET_FLOOR, TARGET_SAC = 1.25, 1.35
 # per (preset) env steps in one block of one case: an env step of the paper preset runs 10 critic
 # updates of 10 critics
-BLOCK = {'cpu': 12, 'paper': 3}
+BLOCK = {'cpu': 10, 'paper': 2}
 PHASES = (
     'acting', 'env', 'replay add', 'batch sampling', 'SN projection', 'target chain',
     'critic step', 'actor chain forward', 'actor backward', 'alpha', 'polyak',
@@ -112,19 +112,19 @@ def _params(body: MLPEnsemble) -> tuple[list[Tensor], ...]:
 def _mlp(x: Tensor, p: tuple[list[Tensor], ...], eps: float, detach: bool = False) -> Tensor:
     """The 'modern' MLP as bare tensor code; K = 1 as 2-D products, K > 1 batched."""
     ws, bs, gs, betas = ([t.detach() for t in g] for g in p) if detach else p
-    if ws[0].shape[0] == 1:
-        h = torch.addmm(bs[0][0], x, ws[0][0]).relu()
+    if ws[0].shape[0] == 1:  # LayerNorm's fused affine; ReLU and skip add in place
+        h = torch.addmm(bs[0][0], x, ws[0][0]).relu_()
         for i in range(len(gs)):
             z = F.layer_norm(h, h.shape[-1:], gs[i][0, 0], betas[i][0, 0], eps)
-            z = torch.addmm(bs[1 + 2 * i][0], z, ws[1 + 2 * i][0]).relu()
-            h = h + torch.addmm(bs[2 + 2 * i][0], z, ws[2 + 2 * i][0])
+            z = torch.addmm(bs[1 + 2 * i][0], z, ws[1 + 2 * i][0]).relu_()
+            h = torch.addmm(bs[2 + 2 * i][0], z, ws[2 + 2 * i][0]).add_(h)
         return torch.addmm(bs[-1][0], h, ws[-1][0])
     k = ws[0].shape[0]
-    h = torch.baddbmm(bs[0], x.unsqueeze(0).expand(k, -1, -1), ws[0]).relu()
+    h = torch.baddbmm(bs[0], x.unsqueeze(0).expand(k, -1, -1), ws[0]).relu_()
     for i in range(len(gs)):
         z = torch.addcmul(betas[i], F.layer_norm(h, h.shape[-1:], eps=eps), gs[i])
-        z = torch.baddbmm(bs[1 + 2 * i], z, ws[1 + 2 * i]).relu()
-        h = h + torch.baddbmm(bs[2 + 2 * i], z, ws[2 + 2 * i])
+        z = torch.baddbmm(bs[1 + 2 * i], z, ws[1 + 2 * i]).relu_()
+        h = torch.baddbmm(bs[2 + 2 * i], z, ws[2 + 2 * i]).add_(h)
     return torch.baddbmm(bs[-1], h, ws[-1])
 
 
@@ -165,7 +165,8 @@ class Floor:
         mu, raw = _mlp(x, self.pp, self.eps, detach).chunk(2, -1)
         log_std = LOG_STD_MIN + 0.5 * (torch.tanh(raw) + 1.0) * (LOG_STD_MAX - LOG_STD_MIN)
         eps = torch.randn(mu.shape, generator=self.gen)
-        return torch.tanh(mu + log_std.exp() * eps) * self.scale
+        b = torch.tanh(mu + log_std.exp() * eps)
+        return b if self.policy.unit_scale else b * self.scale
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """N policy passes on the 64 chains from the memory; one chain's belief."""
@@ -355,21 +356,26 @@ def run_group(preset: str, threads: int, steps: tuple[int, ...], rounds: int, bl
         loops[name + ' floor'] = Floor(cfg, make_env(TASK), seed)
     for loop in loops.values():  # warm-up: allocator, first-call costs, Adam state
         loop.run(2)
-    spent = dict.fromkeys(loops, 0.0)
+    spent: dict[str, list[float]] = {k: [] for k in loops}
     for _ in range(rounds):
-        for name, loop in loops.items():
+        for name, loop in loops.items():  # a case, then its floor, then the next case
             t0 = time.perf_counter()
             loop.run(block)
-            spent[name] += time.perf_counter() - t0
-    per_1000 = {k: 1e3 * v / (rounds * block) for k, v in spent.items()}
+            spent[name].append(time.perf_counter() - t0)
+    per_1000 = {k: 1e3 * sum(v) / (rounds * block) for k, v in spent.items()}
+
+    def ratio(a: str, b: str) -> float:
+        """Median over rounds of a's block time over b's: drift between rounds cancels."""
+        return float(np.median(np.asarray(spent[a]) / np.asarray(spent[b])))
+
     res: dict[str, Any] = {'preset': preset, 'threads': threads, 'env_steps_timed': rounds * block,
                            'seconds_per_1000_env_steps': per_1000, 'cases': {}}
-    sac = per_1000['sac']
     for algo, name, n in cases:
         s, f = per_1000[name], per_1000[name + ' floor']
         res['cases'][name] = {
             'algo': algo, 'n_hat': n, 's_per_1000': s, 'floor_s_per_1000': f,
-            'x_floor': s / f, 'x_sac': s / sac if algo == 'sspg' else 1.0,
+            'x_floor': ratio(name, name + ' floor'),
+            'x_sac': ratio(name, 'sac') if algo == 'sspg' else 1.0,
             'breakdown_ms_per_env_step': breakdown(loops[name], block),
             'floor_breakdown_ms_per_env_step': breakdown(loops[name + ' floor'], block),
         }
@@ -406,7 +412,7 @@ def main() -> None:
     p.add_argument('--presets', nargs='+', choices=PRESETS, default=list(PRESETS))
     p.add_argument('--threads', nargs='+', type=int, default=[1, 2])
     p.add_argument('--steps', nargs='+', type=int, default=list(PINNED), help='pinned N-hat')
-    p.add_argument('--rounds', type=int, default=5, help='interleaved rounds per group')
+    p.add_argument('--rounds', type=int, default=9, help='interleaved rounds per group')
     p.add_argument('--quick', action='store_true', help='one round of 2-step blocks')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--json', default=None, help='also write the JSON object to this file')

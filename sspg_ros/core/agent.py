@@ -66,13 +66,13 @@ def rollout(
     ``training_chain_backpropagation: False``).
     """
     beliefs, us, mus, stds = [], [], [], []
-    b, scale = b0, policy.action_scale
+    b, scale = b0, None if policy.unit_scale else policy.action_scale
     for i in range(length):
         inp = policy.inputs(s, b.detach() if detach_inputs else b)
         mu, log_std = policy(inp, detached=0 <= live_steps <= i)
         eps = torch.randn(mu.shape, generator=generator, device=mu.device)
         u = mu + log_std.exp() * eps
-        b = torch.tanh(u) * scale
+        b = torch.tanh(u) if scale is None else torch.tanh(u) * scale
         beliefs.append(b)
         us.append(u)
         mus.append(mu)

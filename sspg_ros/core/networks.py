@@ -169,18 +169,21 @@ class MLPEnsemble(nn.Module):
         for j, i in enumerate(self.sn_index):
             w = self.weight[i]
             u = getattr(self, f'sn_u{j}')  # [K, 1, out]
-            v = F.normalize(torch.bmm(u, w.transpose(1, 2)), dim=-1, eps=1e-12)  # [K, 1, in]
+            v = _normalize(torch.bmm(u, w.transpose(1, 2)))  # [K, 1, in]
             vw = torch.bmm(v, w)  # [K, 1, out], used twice (the code computes it twice)
-            u_new = F.normalize(vw, dim=-1, eps=1e-12)
-            sigma = torch.bmm(vw, u_new.transpose(1, 2))  # [K, 1, 1]
-            u.copy_(u_new)
-            w.div_(sigma)
+            _normalize(vw, out=u)  # the new u, written in place
+            w.div_(torch.bmm(vw, u.transpose(1, 2)))  # σ = v·W·u, [K, 1, 1]
         self.stale = False
 
     def ensure_projected(self) -> None:
         """Project if the weights changed since the last projection."""
         if self.stale:
             self.project_()
+
+
+def _normalize(x: Tensor, out: Tensor | None = None) -> Tensor:
+    """``F.normalize(x, dim=-1, eps=1e-12)`` in three ops instead of five, optionally into out."""
+    return torch.div(x, x.norm(dim=-1, keepdim=True).clamp_min_(1e-12), out=out)
 
 
 def _orthogonal_(w: Tensor, gain: float, generator: torch.Generator) -> None:
@@ -218,6 +221,8 @@ class BTPolicy(nn.Module):
         self.obs_dim, self.action_dim = obs_dim, len(action_scale)
         self.belief_input = belief_input
         self.register_buffer('action_scale', torch.tensor(list(action_scale), dtype=torch.float32))
+        # c = 1 in every dimension (most MuJoCo tasks): c·tanh(u) is tanh(u), one op fewer
+        self.unit_scale = all(float(c) == 1.0 for c in action_scale)
         in_dim = obs_dim + (self.action_dim if belief_input else 0)
         self.body = MLPEnsemble(in_dim, 2 * self.action_dim, 1, cfg, generator)
 
