@@ -16,7 +16,8 @@ chains have that length and acting runs that many steps, spec §7.3) and SAC on 
 plumbing (one step, a policy without belief input).
 
 Floor, one per case and measured in the same run: the same-shaped network passes with no SSPG
-bookkeeping (``Floor``). The same networks' parameters, written as bare tensor code: acting runs
+bookkeeping (``Floor``). The same networks' parameters, written as lean bare tensor code (ReLU and
+residual adds in place, the one-member policy's LayerNorm with its fused affine): acting runs
 N policy passes on 64 rows; an update runs the target chain (N policy passes on B rows, no
 gradient), the target critics on B rows, the critic ensemble forward and backward on B rows, and,
 on an actor step, the chain forward with live weights for the first ``chain_backprop`` steps and
@@ -26,8 +27,9 @@ mixture log-densities, the penalised values, the spectral-norm projections, grad
 loss terms, N̂, the PSRF-free acting bookkeeping, and Python structure.
 
 All loops of one (preset, threads) group run interleaved: round after round, each runs one block
-of env steps, so drift in this VM's speed hits every case alike. Printed per case: seconds per 1000
-env steps, its ratio to its floor and (SSPG) to SAC. Then a breakdown per case from a tracing
+of env steps, a case right before its floor, so drift in this VM's speed hits every case alike.
+Printed per case: seconds per 1000 env steps (all rounds), and its ratio to its floor and (SSPG) to
+SAC as the median over rounds of the block-time ratios. Then a breakdown per case from a tracing
 profiler (exclusive wall time of each phase method, ms per env step): acting, env, replay add,
 batch sampling, SN projection, target chain, critic step, actor chain forward, actor backward, α,
 Polyak, and the rest ("python": the loop and the glue between phases); and, for one case per group,
@@ -83,7 +85,7 @@ PHASES = (
 
 
 def preset_config(preset: str, algo: str, steps: int, seed: int) -> Config:
-    """The preset's config for one case, with N̂ pinned at ``steps`` (SAC: 1)."""
+    """Return the preset's config for one case, with N̂ pinned at ``steps`` (SAC: 1)."""
     cfg = load_config('config/cpu.yaml') if preset == 'cpu' else Config()
     cfg = cfg.replace('agent', algo=algo)
     cfg = cfg.replace('reasoning', fixed_steps=steps if algo == 'sspg' else 1)
@@ -110,7 +112,7 @@ def _params(body: MLPEnsemble) -> tuple[list[Tensor], ...]:
 
 
 def _mlp(x: Tensor, p: tuple[list[Tensor], ...], eps: float, detach: bool = False) -> Tensor:
-    """The 'modern' MLP as bare tensor code; K = 1 as 2-D products, K > 1 batched."""
+    """Evaluate the 'modern' MLP as bare tensor code; K = 1 as 2-D products, K > 1 batched."""
     ws, bs, gs, betas = ([t.detach() for t in g] for g in p) if detach else p
     if ws[0].shape[0] == 1:  # LayerNorm's fused affine; ReLU and skip add in place
         h = torch.addmm(bs[0][0], x, ws[0][0]).relu_()
@@ -144,12 +146,13 @@ class Floor:
         self.pp, self.cp = _params(self.policy.body), _params(self.critic.body)
         self.tp = _params(self.target.body)
         self.log_alpha = nn.Parameter(torch.zeros(()))
-        adam = dict(betas=(0.9, 0.999), eps=a.adam_eps, foreach=True)
+        adam = {'betas': (0.9, 0.999), 'eps': a.adam_eps, 'foreach': True}
         self.actor_opt = torch.optim.Adam(self.policy.parameters(), a.actor_lr, **adam)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), a.critic_lr, **adam)
         self.alpha_opt = torch.optim.Adam([self.log_alpha], a.alpha_lr, **adam)
         self.tlist, self.clist = list(self.target.parameters()), list(self.critic.parameters())
         self.scale, self.eps = self.policy.action_scale, cfg.network.layer_norm_eps
+        self.unit_scale = bool((self.scale == 1.0).all())
         self.gen = torch.Generator().manual_seed(seed + 1)
         self.replay = ReplayBuffer(cfg.train.replay_size, spec.obs_dim, spec.action_dim)
         prefill(self.replay, seed)
@@ -166,7 +169,7 @@ class Floor:
         log_std = LOG_STD_MIN + 0.5 * (torch.tanh(raw) + 1.0) * (LOG_STD_MAX - LOG_STD_MIN)
         eps = torch.randn(mu.shape, generator=self.gen)
         b = torch.tanh(mu + log_std.exp() * eps)
-        return b if self.policy.unit_scale else b * self.scale
+        return b if self.unit_scale else b * self.scale
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """N policy passes on the 64 chains from the memory; one chain's belief."""
@@ -222,7 +225,7 @@ class Floor:
             torch._foreach_lerp_(self.tlist, self.clist, 1.0 - self.cfg.agent.polyak)
 
     def run(self, steps: int) -> None:
-        """The loop: act, step, store, then the earned updates."""
+        """Run the loop: act, step, store, then the earned updates."""
         for _ in range(steps):
             action = self.act(self.obs)
             nxt, r, term, trunc = self.env.step(action)
@@ -399,8 +402,8 @@ def report(res: dict[str, Any]) -> None:
     print(f"{'phase':<20}" + ''.join(f'{n:>16}' for n in res['cases']))
     for ph in cols:
         cells = ''.join(
-            f"{c['breakdown_ms_per_env_step'][ph]:8.2f}/{c['floor_breakdown_ms_per_env_step'][ph]:<7.2f}"
-            for c in res['cases'].values())
+            f"{c['breakdown_ms_per_env_step'][ph]:8.2f}/"
+            f"{c['floor_breakdown_ms_per_env_step'][ph]:<7.2f}" for c in res['cases'].values())
         print(f'{ph:<20}{cells}')
     for k, v in res['aten_share'].items():
         print(f'time inside aten operators, {k}: {100 * v:.0f} %')

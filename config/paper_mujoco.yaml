@@ -16,6 +16,7 @@ agent:
   actor_grad_clip: 40.0
   chain_backprop: 2       # paper: 1
   actor_chain_init: target_chain
+  max_train_chain: null   # no cap: training chains of L = ceil(N-hat) steps (docs/training.md)
   batch_size: 256
 reasoning:
   num_chains: 64

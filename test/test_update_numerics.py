@@ -24,14 +24,14 @@ GOLDEN = Path(__file__).parent / 'data' / 'update_numerics.safetensors'
 SPEC = EnvSpec('Hopper-v5', 11, (-1.0,) * 3, (1.0,) * 3)
 CASES = {
     # the paper's MuJoCo settings at a chain length of 4, 3 critics
-    'sspg': dict(agent=dict(num_critics=3), reasoning=dict(initial_steps=4.0)),
+    'sspg': {'agent': {'num_critics': 3}, 'reasoning': {'initial_steps': 4.0}},
     # the DMC code's actor start, unbiased mixture, full backprop, a chain of 7
-    'sspg_dmc': dict(
-        agent=dict(num_critics=2, actor_chain_init='replay_action', unbiased_logprobs=True,
-                   chain_backprop=-1),
-        reasoning=dict(initial_steps=6.5),
-    ),
-    'sac': dict(agent=dict(algo='sac', num_critics=2), reasoning=dict(fixed_steps=1)),
+    'sspg_dmc': {
+        'agent': {'num_critics': 2, 'actor_chain_init': 'replay_action',
+                  'unbiased_logprobs': True, 'chain_backprop': -1},
+        'reasoning': {'initial_steps': 6.5},
+    },
+    'sac': {'agent': {'algo': 'sac', 'num_critics': 2}, 'reasoning': {'fixed_steps': 1}},
 }
 
 
@@ -115,9 +115,8 @@ def test_max_train_chain_caps_both_training_chains():
     from sspg_ros.config import ConfigError
 
     def agent(initial_steps, cap):
-        cfg = Config().replace('network', hidden_dim=64).replace('agent', batch_size=32,
-                                                                   num_critics=2,
-                                                                   max_train_chain=cap)
+        cfg = Config().replace('network', hidden_dim=64)
+        cfg = cfg.replace('agent', batch_size=32, num_critics=2, max_train_chain=cap)
         return Agent(cfg.replace('reasoning', initial_steps=initial_steps), SPEC)
 
     capped, short, uncapped = agent(6.5, 3), agent(3.0, None), agent(6.5, None)

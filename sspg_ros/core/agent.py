@@ -180,7 +180,7 @@ class Agent:
         return metrics
 
     def _chain_length(self, length: int) -> int:
-        """A training chain's length: ⌈N̂⌉ (spec §5.3), or ``agent.max_train_chain`` if lower."""
+        """Return a training chain's length: ⌈N̂⌉ (spec §5.3), or ``agent.max_train_chain``."""
         cap = self.cfg.agent.max_train_chain
         return length if cap is None else min(length, cap)
 
