@@ -4,10 +4,10 @@ Stable-Baselines3 SAC with its defaults: the reference users would pick, on our 
 Evaluates every ``--eval-every`` env steps with ``--eval-episodes`` deterministic episodes (SB3's
 ``evaluate_policy``) and writes ``OUT/metrics.csv`` with the columns ``env_steps, eval_return,
 eval_return_std, wall_s`` (the columns ``scripts/compare_table.py`` reads), stopping at
-``--stop-at-return``. Needs ``requirements-results.txt``::
+``--stop-at-return``. Needs ``requirements-results.txt``; a sweep runs it with ``agent: sb3_sac``::
 
-    .venv/bin/python scripts/sb3_sac.py --env InvertedPendulum-v5 --seed 0 --steps 30000 \\
-        --stop-at-return 1000 --out runs/sb3/InvertedPendulum-v5_seed0
+    .venv/bin/python -m sspg_ros.baselines.sb3_sac --env InvertedPendulum-v5 --seed 0 \\
+        --steps 30000 --stop-at-return 1000 --out runs/sb3/InvertedPendulum-v5_seed0
 
 ``--env dmc:<domain>-<task>`` runs a dm_control suite task through the project's own
 ``sspg_ros.envs`` adapter (flattened state observations, the suite's 1000-step limit as a
@@ -87,6 +87,17 @@ class Evaluate(BaseCallback):
         return self.stop is None or mean < self.stop
 
 
+def train(env_id: str, seed: int, steps: int, out: Path, eval_every: int = 1000,
+          eval_episodes: int = 5, stop_at_return: float | None = None) -> list[dict]:
+    """Train SB3 SAC with its defaults into ``out`` (``metrics.csv``); return the rows."""
+    torch.set_num_threads(1)
+    out.mkdir(parents=True, exist_ok=True)
+    cb = Evaluate(env_id, eval_every, eval_episodes, stop_at_return, out)
+    model = SAC('MlpPolicy', make(env_id), seed=seed, device='cpu', verbose=0)
+    model.learn(total_timesteps=steps, callback=cb)
+    return cb.rows
+
+
 def main() -> None:
     """Train and print the last evaluation."""
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
@@ -98,12 +109,9 @@ def main() -> None:
     p.add_argument('--stop-at-return', type=float)
     p.add_argument('--out', type=Path, required=True)
     args = p.parse_args()
-    torch.set_num_threads(1)
-    args.out.mkdir(parents=True, exist_ok=True)
-    cb = Evaluate(args.env, args.eval_every, args.eval_episodes, args.stop_at_return, args.out)
-    model = SAC('MlpPolicy', make(args.env), seed=args.seed, device='cpu', verbose=0)
-    model.learn(total_timesteps=args.steps, callback=cb)
-    last = cb.rows[-1] if cb.rows else {}
+    rows = train(args.env, args.seed, args.steps, args.out, args.eval_every, args.eval_episodes,
+                 args.stop_at_return)
+    last = rows[-1] if rows else {}
     print(f'sb3 sac {args.env} seed {args.seed}: env_steps={last.get("env_steps")} '
           f'eval={last.get("eval_return")} out={args.out}')
 
