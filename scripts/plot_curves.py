@@ -12,14 +12,23 @@ Reads the columns ``env_steps`` and ``eval_return`` (what ``sspg_ros.train`` and
 from __future__ import annotations
 
 import argparse
+import csv
 import glob
 from pathlib import Path
 
-from compare_table import load
 import matplotlib
 
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def load(run: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Return (env_steps, eval_return) of one run."""
+    with open(run / 'metrics.csv', newline='') as fh:
+        rows = [r for r in csv.DictReader(fh) if r.get('eval_return') not in (None, '', 'nan')]
+    return (np.array([float(r['env_steps']) for r in rows]),
+            np.array([float(r['eval_return']) for r in rows]))
 
 
 def main() -> None:

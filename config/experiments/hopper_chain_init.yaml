@@ -1,0 +1,20 @@
+# Where the actor chain starts (spec §6.4): the final target-chain belief at s' (the MuJoCo code's
+# target_chain) against the replay action (the DMC code's replay_action). Hopper-v5, CPU preset, SSPG,
+# 3 seeds each to 50k env steps; the curves and N-hat (metrics.csv mean_steps) are the result.
+#   .venv/bin/python -m sspg_ros.sweep config/experiments/hopper_chain_init.yaml
+name: hopper_chain_init
+grid:
+  agent: sspg
+  task: Hopper-v5
+  preset: config/cpu.yaml
+  seed: [0, 1, 2]
+  variant:
+    target_chain: {agent: {actor_chain_init: target_chain}}
+    replay_action: {agent: {actor_chain_init: replay_action}}
+steps: 50000
+overrides:
+  train: {eval_every: 1000, eval_episodes: 10}
+score: {last_steps: 10000}
+normalise:
+  Hopper-v5: [-20.3, 3234.3]
+compare: [sspg/replay_action, sspg/target_chain]

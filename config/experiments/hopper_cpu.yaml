@@ -1,0 +1,20 @@
+# Hopper-v5, CPU preset (SSPG-lite: 2 critics, critic UTD 1), SSPG against SAC on the same plumbing,
+# 5 seeds each, 100k env steps, 10 evaluation episodes every 1000 steps (the score of a run is the mean
+# over its last 10 evaluations). About 2.5 h per SSPG trial and 40 min per SAC trial on one core.
+#   .venv/bin/python -m sspg_ros.sweep config/experiments/hopper_cpu.yaml
+#   .venv/bin/python -m sspg_ros.report runs/sweeps/hopper_cpu --experiment config/experiments/hopper_cpu.yaml \
+#       --out docs/results/hopper_cpu
+name: hopper_cpu
+grid:
+  agent: [sspg, sac]
+  task: Hopper-v5
+  preset: config/cpu.yaml
+  seed: [0, 1, 2, 3, 4]
+steps: 100000
+overrides:
+  train: {eval_every: 1000, eval_episodes: 10}
+score: {last_steps: 10000}
+# D4RL's reference returns for Hopper (random -20.3, expert 3234.3)
+normalise:
+  Hopper-v5: [-20.3, 3234.3]
+compare: [sspg, sac]

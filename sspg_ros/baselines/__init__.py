@@ -1,0 +1,1 @@
+"""Reference baselines run through the same evaluation scheme (optional dependencies)."""

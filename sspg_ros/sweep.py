@@ -1,0 +1,286 @@
+"""
+Sweeps of training runs on Ray Tune: ``python -m sspg_ros.sweep EXPERIMENT.yaml``.
+
+An experiment file (``config/experiments/*.yaml``) names a grid of agents × tasks × presets ×
+seeds (× named variants of overrides), the env steps, an optional stop rule and config overrides;
+every grid point is one **trial**, and every trial is an ordinary run directory of the training
+CLI (``sspg_ros.training.Trainer``: ``metrics.csv``, ``checkpoint/``, resumable) under
+``OUT/<trial name>/``. Ray Tune schedules the
+trials, one CPU each: on this machine a local Ray with as many concurrent trials as there are CPUs
+(``--max-concurrent`` lowers it); ``--address`` points the same command at a running Ray cluster,
+which then needs OUT on storage that every node sees.
+
+Rerunning the same file continues the sweep: a finished trial (``OUT/<trial>/done.json``) is not
+run again, and an unfinished one resumes from its own checkpoint, exactly as a rerun of the CLI
+would (a bit-for-bit resume, ``test/test_checkpoint.py``). Nothing depends on Ray's own
+experiment state, so a sweep killed at any moment, the driver included, continues from the files.
+``agent: sb3_sac`` runs the SB3 reference (``sspg_ros.baselines.sb3_sac``, needs
+``requirements-results.txt``); SB3 has no resumable state here, so a killed SB3 trial starts over.
+
+Only this module imports Ray; the core and the nodes never do. ``python -m sspg_ros.report OUT``
+turns a sweep directory into tables and figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from dataclasses import dataclass, field
+import itertools
+import json
+import os
+from pathlib import Path
+import re
+import sys
+import time
+from typing import Any
+
+from sspg_ros.config import Config, ConfigError, load_config, sac_config
+import yaml
+
+AGENTS = ('sspg', 'sac', 'sb3_sac')
+EXPERIMENT_KEYS = {
+    'name', 'out', 'grid', 'steps', 'stop_at_return', 'overrides', 'score', 'normalise',
+    'compare', 'max_concurrent',
+}
+GRID_KEYS = {'agent', 'task', 'preset', 'seed', 'variant'}
+DONE = 'done.json'
+TRIAL = 'trial.json'
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One grid point: a run directory of the training CLI."""
+
+    agent: str
+    task: str
+    preset: str
+    seed: int
+    steps: int
+    stop_at_return: float | None = None
+    overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    variant: str = ''
+
+    @property
+    def label(self) -> str:
+        """Return what the report compares: the agent, and its variant if the grid has any."""
+        return f'{self.agent}/{self.variant}' if self.variant else self.agent
+
+    @property
+    def name(self) -> str:
+        """Directory name: task, preset, agent, variant and seed, filesystem-safe."""
+        preset = Path(self.preset).stem if self.preset else 'defaults'
+        agent = f'{self.agent}-{self.variant}' if self.variant else self.agent
+        return re.sub(r'[^A-Za-z0-9_.-]', '_', f'{self.task}_{preset}_{agent}_seed{self.seed}')
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A parsed experiment file."""
+
+    name: str
+    out: Path
+    trials: tuple[Trial, ...]
+    max_concurrent: int | None = None
+    score_last_steps: int = 10_000
+    normalise: dict[str, tuple[float, float]] = field(default_factory=dict)
+    compare: tuple[str, str] | None = None
+
+
+def _as_list(where: str, value: Any) -> list[Any]:
+    values = value if isinstance(value, list) else [value]
+    if not values:
+        raise ConfigError(f'{where}: empty list')
+    return values
+
+
+def load_experiment(path: str | Path, out: str | Path | None = None) -> Experiment:
+    """Read an experiment file; refuse unknown keys, agents, presets and tasks by name."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f'experiment file {path} does not exist') from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f'{path}: not valid YAML: {e}') from None
+    if not isinstance(data, dict):
+        raise ConfigError(f'{path}: expected a mapping at the top level')
+    unknown = sorted(set(data) - EXPERIMENT_KEYS)
+    if unknown:
+        raise ConfigError(f'{path}: unknown key(s) {unknown}; known: {sorted(EXPERIMENT_KEYS)}')
+    for key in ('name', 'grid', 'steps'):
+        if key not in data:
+            raise ConfigError(f'{path}: missing key {key!r}')
+    grid = data['grid']
+    if not isinstance(grid, dict) or set(grid) - GRID_KEYS:
+        raise ConfigError(f'{path}: grid: expected keys among {sorted(GRID_KEYS)}, got {grid!r}')
+    agents = _as_list(f'{path}: grid.agent', grid.get('agent', 'sspg'))
+    for a in agents:
+        if a not in AGENTS:
+            raise ConfigError(f'{path}: grid.agent {a!r} unknown; known: {list(AGENTS)}')
+    tasks = [str(t) for t in _as_list(f'{path}: grid.task', grid.get('task'))]
+    presets = []
+    for p in _as_list(f'{path}: grid.preset', grid.get('preset', '')):
+        if p and not Path(p).is_file():
+            raise ConfigError(f'{path}: grid.preset {p!r} is not a file (paths are relative to '
+                              f'the directory the sweep runs in)')
+        presets.append(str(Path(p).resolve()) if p else '')
+    seeds = [int(s) for s in _as_list(f'{path}: grid.seed', grid.get('seed', 0))]
+    overrides = data.get('overrides') or {}
+    if not isinstance(overrides, dict):
+        raise ConfigError(f'{path}: overrides: expected a mapping of config sections')
+    # variants: named sets of overrides, one more grid axis (e.g. two actor-chain starts)
+    variants = grid.get('variant') or {'': {}}
+    if not isinstance(variants, dict):
+        raise ConfigError(f'{path}: grid.variant: expected a mapping of name to overrides')
+    trials = tuple(
+        Trial(agent, task, preset, seed, int(data['steps']), data.get('stop_at_return'),
+              _merge(overrides, variants[v] or {}), str(v))
+        for agent, task, preset, v, seed in itertools.product(agents, tasks, presets, variants,
+                                                              seeds)
+    )
+    for t in trials:  # fail before anything starts: every config must build
+        if t.agent != 'sb3_sac':
+            trial_config(t)
+    score = data.get('score') or {}
+    norm = {str(k): (float(v[0]), float(v[1])) for k, v in (data.get('normalise') or {}).items()}
+    compare = data.get('compare')
+    labels = {t.label for t in trials}
+    if compare is not None and (len(compare) != 2 or any(c not in labels for c in compare)):
+        raise ConfigError(f'{path}: compare: expected two of {sorted(labels)}, got {compare!r}')
+    return Experiment(
+        name=str(data['name']),
+        out=Path(out or data.get('out') or f'runs/sweeps/{data["name"]}'),
+        trials=trials,
+        max_concurrent=data.get('max_concurrent'),
+        score_last_steps=int(score.get('last_steps', 10_000)),
+        normalise=norm,
+        compare=tuple(compare) if compare else None,
+    )
+
+
+def _merge(base: dict[str, dict[str, Any]], extra: dict[str, dict[str, Any]]
+           ) -> dict[str, dict[str, Any]]:
+    """Section-wise merge of two override mappings (``extra`` wins)."""
+    out = {k: dict(v) for k, v in base.items()}
+    for section, values in extra.items():
+        out.setdefault(section, {}).update(values or {})
+    return out
+
+
+def trial_config(trial: Trial) -> Config:
+    """Build the training CLI's config of one trial: preset ← overrides ← task, seed, agent."""
+    cfg = load_config(trial.preset) if trial.preset else Config()
+    for section, values in trial.overrides.items():
+        known = ('agent', 'reasoning', 'network', 'train')
+        if section not in known or not isinstance(values, dict):
+            raise ConfigError(f'overrides.{section}: expected a config section with a mapping')
+        cfg = cfg.replace(section, **values)
+    cfg = cfg.replace('train', env=trial.task, seed=trial.seed, total_steps=trial.steps,
+                      stop_at_return=trial.stop_at_return, torch_threads=1)
+    return sac_config(cfg) if trial.agent == 'sac' else cfg.replace('agent', algo='sspg')
+
+
+def run_trial(trial: Trial, out: Path) -> dict[str, Any]:
+    """Run (or resume, or skip if finished) one trial in ``out / trial.name``; return done.json."""
+    run_dir = out / trial.name
+    done = run_dir / DONE
+    if done.exists():
+        return json.loads(done.read_text())
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / TRIAL).write_text(json.dumps(dataclasses.asdict(trial), indent=1) + '\n')
+    t0 = time.time()
+    if trial.agent == 'sb3_sac':
+        from sspg_ros.baselines.sb3_sac import train as sb3_train
+
+        t = trial.overrides.get('train', {})
+        sb3_train(trial.task, trial.seed, trial.steps, run_dir,
+                  eval_every=t.get('eval_every', 1000), eval_episodes=t.get('eval_episodes', 5),
+                  stop_at_return=trial.stop_at_return)
+        wall = time.time() - t0
+    else:
+        from sspg_ros.training import Trainer
+
+        trainer = Trainer(trial_config(trial), run_dir, log=lambda _: None)
+        trainer.run(progress=False)
+        wall = trainer.state.wall_s
+    result = {'trial': trial.name, 'agent': trial.label, 'task': trial.task,
+              'seed': trial.seed, 'wall_s': wall, 'finished_at': time.time()}
+    tmp = done.with_suffix('.tmp')
+    tmp.write_text(json.dumps(result, indent=1) + '\n')
+    os.replace(tmp, done)
+    return result
+
+
+def _tune_trial(config: dict[str, Any]) -> None:
+    """Ray Tune's function trainable: one trial from its config."""
+    from ray import tune
+
+    fields = dict(config['trial'])
+    result = run_trial(Trial(**fields), Path(config['out']))
+    tune.report({'wall_s': result['wall_s']})
+
+
+def run_sweep(exp: Experiment, address: str | None = None,
+              max_concurrent: int | None = None) -> int:
+    """Run every unfinished trial on Ray Tune; return the number that failed."""
+    todo = [t for t in exp.trials if not (exp.out / t.name / DONE).exists()]
+    print(f'sweep {exp.name}: {len(exp.trials)} trials, {len(exp.trials) - len(todo)} finished, '
+          f'{len(todo)} to run, into {exp.out}', flush=True)
+    if not todo:
+        return 0
+    os.environ.setdefault('RAY_USAGE_STATS_ENABLED', '0')  # no network, no prompts
+    import ray
+    from ray import tune
+
+    out = exp.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    if address:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    else:
+        ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False,
+                 object_store_memory=100 * 1024 * 1024)
+    limit = max_concurrent or exp.max_concurrent or int(ray.cluster_resources().get('CPU', 1))
+    tuner = tune.Tuner(
+        tune.with_resources(_tune_trial, {'cpu': 1}),
+        param_space={'trial': tune.grid_search([dataclasses.asdict(t) for t in todo]),
+                     'out': str(out)},
+        tune_config=tune.TuneConfig(max_concurrent_trials=limit),
+        run_config=tune.RunConfig(name=exp.name, storage_path=str(out / '_ray'), verbose=0),
+    )
+    results = tuner.fit()
+    failed = [r for r in results if r.error is not None]
+    for r in failed:
+        print(f'sweep {exp.name}: trial {r.config["trial"]} failed: {r.error}', file=sys.stderr)
+    ray.shutdown()
+    return len(failed)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse arguments and run the sweep."""
+    p = argparse.ArgumentParser(prog='python -m sspg_ros.sweep',
+                                description=(__doc__ or '').strip().splitlines()[0])
+    p.add_argument('experiment', type=Path, help='experiment file, e.g. config/experiments/x.yaml')
+    p.add_argument('--out', type=Path, help="sweep directory (default: the file's out key)")
+    p.add_argument('--address', help='a Ray cluster to run on (default: local Ray)')
+    p.add_argument('--max-concurrent', type=int, help='concurrent trials (default: CPUs)')
+    p.add_argument('--list', action='store_true',
+                   help='print the trials and their state, run none')
+    args = p.parse_args(argv)
+    try:
+        exp = load_experiment(args.experiment, args.out)
+    except ConfigError as e:
+        print(f'sspg_sweep: error: {e}', file=sys.stderr)
+        return 2
+    if args.list:
+        for t in exp.trials:
+            d = exp.out / t.name
+            state = ('finished' if (d / DONE).exists() else
+                     'started' if (d / 'checkpoint' / 'meta.json').exists() else 'not started')
+            print(f'{t.name}: {state}')
+        return 0
+    return 1 if run_sweep(exp, args.address, args.max_concurrent) else 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
