@@ -344,15 +344,21 @@ def config_from_dict(data: Mapping[str, Any], base: Config | None = None) -> Con
     return _build(Config, merged, 'config')
 
 
+def read_yaml(path: str | Path, what: str = 'config file') -> Any:
+    """Parse a YAML file; ConfigError naming ``what`` and the path if it is missing or invalid."""
+    path = Path(path)
+    try:
+        return yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f'{what} {path} does not exist') from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f'{what} {path} is not valid YAML: {e}') from e
+
+
 def load_config(path: str | Path, base: Config | None = None) -> Config:
     """Read a YAML preset (sections agent/reasoning/network/train) into a Config."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f'config file {path} does not exist') from None
-    except yaml.YAMLError as e:
-        raise ConfigError(f'config file {path} is not valid YAML: {e}') from e
+    data = read_yaml(path)
     try:
         return config_from_dict(data or {}, base)
     except ConfigError as e:

@@ -35,8 +35,7 @@ import sys
 import time
 from typing import Any
 
-from sspg_ros.config import Config, ConfigError, load_config, sac_config
-import yaml
+from sspg_ros.config import Config, ConfigError, load_config, read_yaml, sac_config
 
 AGENTS = ('sspg', 'sac', 'sb3_sac')
 EXPERIMENT_KEYS = {
@@ -97,12 +96,7 @@ def _as_list(where: str, value: Any) -> list[Any]:
 def load_experiment(path: str | Path, out: str | Path | None = None) -> Experiment:
     """Read an experiment file; refuse unknown keys, agents, presets and tasks by name."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f'experiment file {path} does not exist') from None
-    except yaml.YAMLError as e:
-        raise ConfigError(f'{path}: not valid YAML: {e}') from None
+    data = read_yaml(path, 'experiment file')
     if not isinstance(data, dict):
         raise ConfigError(f'{path}: expected a mapping at the top level')
     unknown = sorted(set(data) - EXPERIMENT_KEYS)
