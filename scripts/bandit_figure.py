@@ -49,13 +49,16 @@ def transition_matrix(agent, env, n: int = 1000, radius: float = 0.2, seed: int 
     return torch.softmax(logp, dim=1).numpy()
 
 
-def sample_actions(algo: str, goals: int, seed: int, out: Path, n: int = 400):
-    """Train one agent and return (env, actions [n, 2], agent)."""
+def sample_actions(algo: str, goals: int, seed: int, out: Path, n: int = 400,
+                   alpha: float | None = None):
+    """Train one agent (α from config/bandit.yaml unless given); return (env, actions, agent)."""
     cfg = load_config('config/bandit.yaml')
     cfg = cfg.replace('train', env=f'bandit-{goals}goal-2d', seed=seed)
+    if alpha is not None:
+        cfg = cfg.replace('agent', init_alpha=alpha)
     if algo == 'sac':
         cfg = sac_config(cfg).replace('reasoning', eval_action='sample')
-    run_dir = out / f'{algo}_{goals}goal_seed{seed}'
+    run_dir = out / f'{algo}_{goals}goal_seed{seed}' / f'alpha{cfg.agent.init_alpha:g}'
     trainer = Trainer(cfg, run_dir, resume=False, log=lambda s: None)
     trainer.run(progress=False)
     actions = np.array([trainer.agent.actor.act(np.zeros(1), 'eval')[0] for _ in range(n)])

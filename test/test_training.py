@@ -38,22 +38,39 @@ def test_two_seeded_runs_are_equal(tmp_path):
     assert not np.array_equal(a.replay.data['action'], c.replay.data['action'])
 
 
-def _bandit_goal_frequencies(algo, out, seed=0):
+def _bandit_actions(algo, out, seed=0):
     cfg = load_config('config/bandit.yaml').replace('train', seed=seed)
     if algo == 'sac':  # sampled actions for both: SAC's stochastic policy, not its mean
         cfg = sac_config(cfg).replace('reasoning', eval_action='sample')
     trainer = _quiet(cfg, out)
     trainer.run(progress=False)
     actions = np.array([trainer.agent.actor.act(np.zeros(1), 'eval')[0] for _ in range(400)])
-    goals = trainer.env.nearest_goal(actions)
-    return np.bincount(goals, minlength=3) / len(goals)
+    return trainer.env, actions, cfg.agent.init_alpha
 
 
-def test_positional_bandit_sspg_covers_every_goal_sac_picks_one(tmp_path):
-    sspg = _bandit_goal_frequencies('sspg', tmp_path / 'sspg')
-    sac = _bandit_goal_frequencies('sac', tmp_path / 'sac')
-    assert sspg.min() >= 0.2, f'SSPG goal frequencies {sspg}'
-    assert sac.max() >= 0.7, f'SAC goal frequencies {sac}'
+def _multimodal(env, actions, alpha):
+    """
+    Tell multi-modality from noise: every goal gets a fair share (>= half of 1/G) and the samples
+    sit near their goals (mean nearest-goal distance <= 2x that of the MaxEnt optimum).
+    """
+    goals = len(env.goals)
+    freq = np.bincount(env.nearest_goal(actions), minlength=goals) / len(actions)
+    dist = float(-env.reward(actions).mean())
+    bound = 2.0 * env.maxent_mean_distance(alpha)
+    return freq.min() >= 0.5 / goals, dist <= bound, freq, dist, bound
+
+
+def test_positional_bandit_sspg_is_multimodal_sac_and_uniform_are_not(tmp_path):
+    env, sspg, alpha = _bandit_actions('sspg', tmp_path / 'sspg')
+    fair, close, freq, dist, bound = _multimodal(env, sspg, alpha)
+    assert fair and close, f'SSPG: goal shares {freq}, mean distance {dist:.3f} (bound {bound:.3f})'
+    _, sac, _ = _bandit_actions('sac', tmp_path / 'sac')
+    fair, _, freq, _, _ = _multimodal(env, sac, alpha)
+    assert not fair, f'SAC covered every goal: {freq}'
+    # noise passes the share test but not the distance test
+    uniform = np.random.default_rng(0).uniform(-1.0, 1.0, (400, 2))
+    fair, close, freq, dist, bound = _multimodal(env, uniform, alpha)
+    assert fair and not close, f'uniform: shares {freq}, distance {dist:.3f} (bound {bound:.3f})'
 
 
 def test_cli_trains_and_writes_outputs(tmp_path):

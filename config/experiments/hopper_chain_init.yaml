@@ -3,6 +3,7 @@
 # 3 seeds each to 50k env steps; the curves and N-hat (metrics.csv mean_steps) are the result.
 #   .venv/bin/python -m sspg_ros.sweep config/experiments/hopper_chain_init.yaml
 name: hopper_chain_init
+out: docs/results/sweeps/hopper_chain_init   # finished trials' small files are committed (.gitignore keeps the rest local)
 grid:
   agent: sspg
   task: Hopper-v5

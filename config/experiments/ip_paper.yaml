@@ -2,6 +2,7 @@
 # and SB3 SAC with its defaults, 5 seeds each, 20k env steps, 10 evaluation episodes every 1000 steps.
 #   .venv/bin/python -m sspg_ros.sweep config/experiments/ip_paper.yaml
 name: ip_paper
+out: docs/results/sweeps/ip_paper   # finished trials' small files are committed (.gitignore keeps the rest local)
 grid:
   agent: [sspg, sac, sb3_sac]
   task: InvertedPendulum-v5

@@ -59,6 +59,25 @@ class PositionalBandit(Env):
         dist = np.linalg.norm(np.asarray(actions)[..., None, :] - self.goals, axis=-1)
         return dist.argmin(-1)
 
+    def _grid(self, n: int) -> np.ndarray:
+        x, dim = np.linspace(-1.0, 1.0, n), self.goals.shape[1]
+        return np.stack(np.meshgrid(*[x] * dim), -1).reshape(-1, dim)
+
+    def maxent_mean_distance(self, alpha: float, n: int = 801) -> float:
+        """
+        Mean nearest-goal distance under the MaxEnt optimum π*(a) ∝ exp(r(a)/α) (spec §9).
+
+        Grid quadrature over the action box; about 2α in 2-D where the goals' blobs do not
+        overlap (the distance is Gamma(2, α) distributed near a goal).
+        """
+        d = -self.reward(self._grid(n))
+        w = np.exp(-(d - d.min()) / alpha)
+        return float((w * d).sum() / w.sum())
+
+    def uniform_mean_distance(self, n: int = 801) -> float:
+        """Mean nearest-goal distance of a uniform policy over the action box."""
+        return float(-self.reward(self._grid(n)).mean())
+
     def reset(self, seed: int | None = None) -> np.ndarray:
         """Return the constant observation."""
         return np.zeros(1)
