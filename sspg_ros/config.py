@@ -84,11 +84,15 @@ class ReasoningConfig:
 class AgentConfig:
     """Learner settings (spec §3, §6, §6.8)."""
 
-    algo: Literal['sspg', 'sac'] = 'sspg'
+    algo: Literal['sspg', 'sac', 'flow_sac'] = 'sspg'
     """
     'sspg': BT-policy π(a'|a,s). 'sac': policy π(a|s), one step, same critics and losses (spec
-    §7).
+    §7). 'flow_sac': SAC with a normalising-flow policy, the paper's bandit baseline (spec §9).
     """
+    flow_transforms: int = 2
+    """'flow_sac': inverse autoregressive flow transforms on the Gaussian draw (spec §9: 2)."""
+    flow_hidden_dim: int = 256
+    """'flow_sac': width of the policy's network and of each transform's 2 layers (spec §9)."""
     num_critics: int = 10
     """K, critic ensemble size."""
     gamma: float = 0.99
@@ -221,7 +225,7 @@ def validate(cfg: Config) -> None:
     r, a, t, n = cfg.reasoning, cfg.agent, cfg.train, cfg.network
     checks = [
         (
-            r.num_chains >= 2 or r.fixed_steps is not None or a.algo == 'sac',
+            r.num_chains >= 2 or r.fixed_steps is not None or a.algo != 'sspg',
             f'reasoning.num_chains={r.num_chains}: adaptive reasoning needs at least 2 chains',
         ),
         (r.num_chains >= 1, f'reasoning.num_chains={r.num_chains} must be >= 1'),
@@ -280,13 +284,17 @@ def validate(cfg: Config) -> None:
     for ok, message in checks:
         if not ok:
             raise ConfigError(message)
-    if a.algo == 'sac' and r.fixed_steps not in (None, 1):
+    if a.algo != 'sspg' and r.fixed_steps not in (None, 1):
         raise ConfigError(
-            f'agent.algo=sac with reasoning.fixed_steps={r.fixed_steps}: SAC is the 1-step case; '
-            'use algo=sspg for a fixed number of reasoning steps'
+            f'agent.algo={a.algo} with reasoning.fixed_steps={r.fixed_steps}: SAC is the 1-step '
+            'case; use algo=sspg for a fixed number of reasoning steps'
         )
-    if a.algo == 'sac' and r.search == 'backtrack':
-        raise ConfigError('agent.algo=sac with reasoning.search=backtrack: SAC does not reason')
+    if a.algo != 'sspg' and r.search == 'backtrack':
+        raise ConfigError(
+            f'agent.algo={a.algo} with reasoning.search=backtrack: SAC does not reason')
+    if a.algo == 'flow_sac' and not (a.flow_transforms >= 1 and a.flow_hidden_dim >= 1):
+        raise ConfigError(f'agent.flow_transforms={a.flow_transforms}, agent.flow_hidden_dim='
+                          f'{a.flow_hidden_dim} must be >= 1')
 
 
 def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:
@@ -369,3 +377,23 @@ def sac_config(cfg: Config) -> Config:
     """Return the SAC special case of ``cfg``: same critics and schedule, one-step π(a|s)."""
     cfg = cfg.replace('agent', algo='sac')
     return cfg.replace('reasoning', fixed_steps=1, num_chains=1, eval_action='mean')
+
+
+AGENTS = ('sspg', 'sac', 'flow_sac')
+
+
+def agent_config(cfg: Config, agent: str) -> Config:
+    """
+    Return ``cfg`` for one of the ``--agent`` choices: 'sspg', 'sac' or 'flow_sac'.
+
+    'flow_sac' is SAC's special case with the flow policy; its evaluation samples (a flow has no
+    mean to read out).
+    """
+    if agent == 'sspg':
+        return cfg.replace('agent', algo='sspg')
+    if agent == 'sac':
+        return sac_config(cfg)
+    if agent == 'flow_sac':
+        return sac_config(cfg).replace('agent', algo='flow_sac').replace('reasoning',
+                                                                         eval_action='sample')
+    raise ConfigError(f'agent {agent!r} unknown; expected one of {list(AGENTS)}')

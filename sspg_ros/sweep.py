@@ -35,9 +35,9 @@ import sys
 import time
 from typing import Any
 
-from sspg_ros.config import Config, ConfigError, load_config, read_yaml, sac_config
+from sspg_ros.config import agent_config, Config, ConfigError, load_config, read_yaml
 
-AGENTS = ('sspg', 'sac', 'sb3_sac')
+AGENTS = ('sspg', 'sac', 'flow_sac', 'sb3_sac')
 EXPERIMENT_KEYS = {
     'name', 'out', 'grid', 'steps', 'stop_at_return', 'overrides', 'score', 'normalise',
     'compare', 'max_concurrent',
@@ -172,7 +172,7 @@ def trial_config(trial: Trial) -> Config:
         cfg = cfg.replace(section, **values)
     cfg = cfg.replace('train', env=trial.task, seed=trial.seed, total_steps=trial.steps,
                       stop_at_return=trial.stop_at_return, torch_threads=1)
-    return sac_config(cfg) if trial.agent == 'sac' else cfg.replace('agent', algo='sspg')
+    return agent_config(cfg, trial.agent)
 
 
 def run_trial(trial: Trial, out: Path) -> dict[str, Any]:

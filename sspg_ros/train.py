@@ -14,7 +14,7 @@ from pathlib import Path
 import shutil
 import sys
 
-from sspg_ros.config import Config, ConfigError, load_config, sac_config
+from sspg_ros.config import agent_config, AGENTS, Config, ConfigError, load_config
 
 
 def build_config(args: argparse.Namespace) -> Config:
@@ -27,10 +27,7 @@ def build_config(args: argparse.Namespace) -> Config:
     }
     if train:
         cfg = cfg.replace('train', **train)
-    if args.agent == 'sac':
-        cfg = sac_config(cfg)
-    elif cfg.agent.algo != 'sspg':
-        cfg = cfg.replace('agent', algo='sspg')
+    cfg = agent_config(cfg, args.agent)
     if args.stop_at_return is not None:
         cfg = cfg.replace('train', stop_at_return=args.stop_at_return)
     if args.device is not None:
@@ -41,7 +38,7 @@ def build_config(args: argparse.Namespace) -> Config:
 def parser() -> argparse.ArgumentParser:
     """Build the argument parser."""
     p = argparse.ArgumentParser(prog='sspg_train', description=__doc__.split('\n\n')[0])
-    p.add_argument('--agent', choices=['sspg', 'sac'], default='sspg')
+    p.add_argument('--agent', choices=list(AGENTS), default='sspg')
     p.add_argument('--env', help='task id: Gymnasium id, dmc:<domain>-<task>, bandit-<G>goal-<D>d')
     p.add_argument('--steps', type=int, help='total env steps (train.total_steps)')
     p.add_argument('--seed', type=int)

@@ -50,8 +50,10 @@ def _bandit_actions(algo, out, seed=0):
 
 def _multimodal(env, actions, alpha):
     """
-    Tell multi-modality from noise: every goal gets a fair share (>= half of 1/G) and the samples
-    sit near their goals (mean nearest-goal distance <= 2x that of the MaxEnt optimum).
+    Tell multi-modality from noise.
+
+    Every goal gets a fair share (>= half of 1/G) and the samples sit near their goals (mean
+    nearest-goal distance <= 2x that of the MaxEnt optimum).
     """
     goals = len(env.goals)
     freq = np.bincount(env.nearest_goal(actions), minlength=goals) / len(actions)
@@ -63,7 +65,7 @@ def _multimodal(env, actions, alpha):
 def test_positional_bandit_sspg_is_multimodal_sac_and_uniform_are_not(tmp_path):
     env, sspg, alpha = _bandit_actions('sspg', tmp_path / 'sspg')
     fair, close, freq, dist, bound = _multimodal(env, sspg, alpha)
-    assert fair and close, f'SSPG: goal shares {freq}, mean distance {dist:.3f} (bound {bound:.3f})'
+    assert fair and close, f'SSPG: shares {freq}, mean distance {dist:.3f} (bound {bound:.3f})'
     _, sac, _ = _bandit_actions('sac', tmp_path / 'sac')
     fair, _, freq, _, _ = _multimodal(env, sac, alpha)
     assert not fair, f'SAC covered every goal: {freq}'

@@ -7,13 +7,14 @@ and a run over ROS take the same actions for the same checkpoint and seed.
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
 from sspg_ros.config import Config
 from sspg_ros.core.contracts import ActInfo, EnvSpec
 from sspg_ros.core.losses import penalised_value
-from sspg_ros.core.networks import BTPolicy, CriticEnsemble
+from sspg_ros.core.networks import BTPolicy, CriticEnsemble, FlowPolicy
 from sspg_ros.core.reasoning import Reasoner, StepsEstimator
 import torch
 from torch import Tensor
@@ -116,6 +117,8 @@ class Actor:
         deployment clip); ``deadline`` is a ``time.perf_counter()`` instant after which the current
         beliefs are used.
         """
+        if isinstance(self.policy, FlowPolicy):
+            return self._act_flow(obs, mode)
         r = self.cfg.reasoning
         if max_steps is None:
             max_steps = r.eval_max_steps if (mode == 'eval' and r.eval_max_steps) else r.max_steps
@@ -147,6 +150,18 @@ class Actor:
                 self.steps.update(res.steps)
             action = self._read_out(res.beliefs, res.final, mode)
         return action, ActInfo(res.steps, res.psrf, res.stop, counted)
+
+    def _act_flow(self, obs: np.ndarray, mode: Mode) -> tuple[np.ndarray, ActInfo]:
+        """One draw of the flow policy (flow SAC does not reason); 'mean' reads out ε = 0."""
+        self._obs_np[:] = obs
+        deterministic = mode == 'eval' and self.cfg.reasoning.eval_action == 'mean'
+        with torch.no_grad():
+            a, _ = self.policy.sample(self._obs.unsqueeze(0), self.gen, deterministic)
+        action = a[0].numpy().astype(np.float64)
+        if not np.isfinite(action).all():
+            nan = np.full(self.spec.action_dim, np.nan)
+            return nan, ActInfo(1, math.nan, 'non-finite', False)
+        return action, ActInfo(1, math.nan, 'fixed', False)
 
     def _read_out(self, beliefs: Tensor, final: Tensor, mode: Mode) -> np.ndarray:
         """

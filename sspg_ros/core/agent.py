@@ -17,7 +17,7 @@ from sspg_ros.core import losses
 from sspg_ros.core.actor import Actor
 from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.distributions import mixture_log_prob
-from sspg_ros.core.networks import BTPolicy, CriticEnsemble
+from sspg_ros.core.networks import BTPolicy, CriticEnsemble, FlowPolicy, make_policy
 from sspg_ros.core.replay import Batch
 import torch
 from torch import nn, Tensor
@@ -111,13 +111,7 @@ class Agent:
         self.init_gen = torch.Generator().manual_seed(seed)
         self.act_gen = torch.Generator().manual_seed(seed + 1)
         self.train_gen = torch.Generator(device=dev).manual_seed(seed + 2)
-        acting_policy = BTPolicy(
-            spec.obs_dim,
-            spec.action_scale,
-            cfg.network,
-            self.init_gen,
-            belief_input=a.algo == 'sspg',
-        )
+        acting_policy = make_policy(cfg, spec.obs_dim, spec.action_scale, self.init_gen)
         critic = CriticEnsemble(
             spec.obs_dim, spec.action_dim, a.num_critics, cfg.network, self.init_gen
         )
@@ -197,6 +191,13 @@ class Agent:
         Chain at s′ from the replay action, last belief, mixture log-density, penalised target.
         """
         a = self.cfg.agent
+        if isinstance(self.policy, FlowPolicy):  # SAC's target with the flow's draw (spec §9)
+            next_action, next_logp = self.policy.sample(batch.next_obs, self.train_gen)
+            next_v = losses.penalised_value(self.target(batch.next_obs, next_action),
+                                            a.target_penalty)
+            y = losses.td_target(batch.reward, batch.terminated, next_v, next_logp, alpha,
+                                 a.gamma)
+            return y, next_action
         length = self._chain_length(self.actor.steps.target_length)
         chain = rollout(self.policy, batch.next_obs, batch.action, length, self.train_gen)
         next_action = chain.beliefs[:, -1]
@@ -229,6 +230,11 @@ class Agent:
         The critic is the one just stepped, projected again first (spec §11 ordering).
         """
         a = self.cfg.agent
+        if isinstance(self.policy, FlowPolicy):
+            action, logp = self.policy.sample(s, self.train_gen)
+            self.critic.body.ensure_projected()
+            v = losses.penalised_value(self.critic(s, action, detached=True), a.actor_penalty)
+            return losses.actor_loss(v, logp, alpha), logp
         length = self._chain_length(self.actor.steps.train_length)
         chain = rollout(
             self.policy,

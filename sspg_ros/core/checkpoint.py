@@ -19,6 +19,7 @@ CheckpointError naming the file and the field.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -33,7 +34,7 @@ from safetensors.torch import load as st_load, save_file
 from sspg_ros.config import Config, config_from_dict, ConfigError
 from sspg_ros.core.actor import Actor
 from sspg_ros.core.contracts import EnvSpec
-from sspg_ros.core.networks import BTPolicy
+from sspg_ros.core.networks import make_policy
 from sspg_ros.errors import SspgError
 import torch
 from torch import Tensor
@@ -249,9 +250,7 @@ def load_actor(
     tensors = read_tensors(path, 'policy.safetensors', meta)
     _check_network_size(path, tensors, cfg, spec)
     gen = torch.Generator().manual_seed(cfg.train.seed)
-    policy = BTPolicy(
-        spec.obs_dim, spec.action_scale, cfg.network, gen, belief_input=cfg.agent.algo == 'sspg'
-    )
+    policy = make_policy(cfg, spec.obs_dim, spec.action_scale, gen)
     actor = Actor(cfg, spec, policy, torch.Generator().manual_seed(cfg.train.seed + 1), gen)
     restore_actor(actor, path, meta, tensors)
     return actor, meta
@@ -271,6 +270,8 @@ def _check_network_size(
     n, d = cfg.network, spec.action_dim
     layers = 1 + (2 * n.num_blocks if n.arch == 'modern' else n.num_blocks - 1) + 1
     in_dim = spec.obs_dim + (d if cfg.agent.algo == 'sspg' else 0)
+    if cfg.agent.algo == 'flow_sac':  # the flow policy's network has its own width
+        n = dataclasses.replace(n, hidden_dim=cfg.agent.flow_hidden_dim)
     stored = sorted(
         (k for k in tensors if k.startswith('policy.body.weight.')), key=lambda k: int(k[19:])
     )

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-from sspg_ros.config import NetworkConfig
+from sspg_ros.config import Config, NetworkConfig
 import torch
 from torch import nn, Tensor
 import torch.nn.functional as F
@@ -269,3 +269,114 @@ class CriticEnsemble(nn.Module):
         q = q.squeeze(-1)
         q = q.unsqueeze(-1) if self.members == 1 else q.transpose(0, 1)
         return q.reshape(*lead, self.members)
+
+
+class _MADE(nn.Module):
+    """
+    One inverse-autoregressive transform's network: (m, s) for each dimension i from z_<i.
+
+    Two masked hidden layers (Germain et al., 2015) with the state as an unmasked context input,
+    so output i sees z_1..z_{i−1} and s only.
+    """
+
+    def __init__(self, dim: int, ctx_dim: int, hidden: int, generator: torch.Generator) -> None:
+        super().__init__()
+        d_in = torch.arange(1, dim + 1)
+        # hidden degrees cycle through 1..dim−1 (0 when dim = 1: such units see the context only)
+        d_hid = torch.arange(hidden) % max(dim - 1, 1) + (1 if dim > 1 else 0)
+        d_out = torch.cat([d_in, d_in])
+        self.register_buffer('m1', (d_hid[:, None] >= d_in[None, :]).float())
+        self.register_buffer('m2', (d_hid[:, None] >= d_hid[None, :]).float())
+        self.register_buffer('m3', (d_out[:, None] > d_hid[None, :]).float())
+        self.l1, self.c1 = nn.Linear(dim, hidden), nn.Linear(ctx_dim, hidden, bias=False)
+        self.l2, self.l3 = nn.Linear(hidden, hidden), nn.Linear(hidden, 2 * dim)
+        for layer, gain in ((self.l1, SQRT2), (self.c1, SQRT2), (self.l2, SQRT2),
+                            (self.l3, 0.01 * SQRT2)):
+            _orthogonal_(layer.weight, gain, generator)
+            if layer.bias is not None:
+                nn.init.zeros_(layer.bias)
+
+    def forward(self, z: Tensor, ctx: Tensor) -> tuple[Tensor, Tensor]:
+        """Return the shift m and the pre-sigmoid gate s, each [..., dim]."""
+        h = F.relu(F.linear(z, self.l1.weight * self.m1, self.l1.bias) + self.c1(ctx))
+        h = F.relu(F.linear(h, self.l2.weight * self.m2, self.l2.bias))
+        return F.linear(h, self.l3.weight * self.m3, self.l3.bias).chunk(2, dim=-1)
+
+
+class FlowPolicy(nn.Module):
+    """
+    π(a|s) as a tanh-squashed Gaussian pushed through inverse autoregressive flows (spec §9).
+
+    The paper's bandit baseline: a policy network (width ``agent.flow_hidden_dim``) gives μ, log σ
+    as SAC's does; u₀ = μ + σ ε; each of ``agent.flow_transforms`` IAF transforms (Kingma et al.,
+    2016) maps z ← σ_k ⊙ z + (1 − σ_k) ⊙ m_k with (m_k, σ_k = sigmoid(s_k)) from a masked 2-layer
+    network of z and the state, reversing the dimension order between transforms; a = c·tanh(z).
+    The log-density (tanh space, no scale correction, as every log-prob here) is
+    log N(u₀; μ, σ) − Σ_k Σ_i log σ_k,i − Σ_i log(1 − tanh² z_i).
+    """
+
+    belief_input = False
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_scale: Sequence[float],
+        cfg: NetworkConfig,
+        generator: torch.Generator,
+        transforms: int = 2,
+        hidden_dim: int = 256,
+    ) -> None:
+        super().__init__()
+        self.obs_dim, self.action_dim = obs_dim, len(action_scale)
+        self.register_buffer('action_scale', torch.tensor(list(action_scale), dtype=torch.float32))
+        self.unit_scale = all(float(c) == 1.0 for c in action_scale)
+        base = NetworkConfig(arch=cfg.arch, hidden_dim=hidden_dim, num_blocks=cfg.num_blocks,
+                             layer_norm_eps=cfg.layer_norm_eps)
+        self.body = MLPEnsemble(obs_dim, 2 * self.action_dim, 1, base, generator)
+        self.flows = nn.ModuleList(
+            _MADE(self.action_dim, obs_dim, hidden_dim, generator) for _ in range(transforms)
+        )
+
+    def inputs(self, s: Tensor, b: Tensor) -> Tensor:
+        """Return the state: the policy sees no belief."""
+        return s
+
+    def sample(
+        self, s: Tensor, generator: torch.Generator, deterministic: bool = False
+    ) -> tuple[Tensor, Tensor]:
+        """Draw a = c·tanh(z) for states [B, n] (reparameterised); return (a [B, d], log π [B])."""
+        shape = (s.shape[0], self.action_dim)
+        eps = (torch.zeros(shape, device=s.device) if deterministic
+               else torch.randn(shape, generator=generator, device=s.device))
+        return self.transform(s, eps)
+
+    def transform(self, s: Tensor, eps: Tensor) -> tuple[Tensor, Tensor]:
+        """Map base draws ε [B, d] at states s to (a, log π(a|s)): the flow itself."""
+        mu, raw = self.body(s).chunk(2, dim=-1)
+        log_std = log_std_from_raw(raw)
+        z = mu + log_std.exp() * eps
+        # log N(u₀; μ, σ) with u₀ − μ = σ ε
+        logp = (-0.5 * eps.square() - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        for k, flow in enumerate(self.flows):
+            if k:
+                z = z.flip(-1)
+            m, g = flow(z, s)
+            logp = logp - F.logsigmoid(g).sum(-1)
+            gate = torch.sigmoid(g)
+            z = gate * z + (1.0 - gate) * m
+        if len(self.flows) % 2 == 0 and len(self.flows):
+            z = z.flip(-1)  # back to the action's own dimension order
+        logp = logp - (2.0 * (math.log(2.0) - z - F.softplus(-2.0 * z))).sum(-1)
+        a = torch.tanh(z)
+        return (a if self.unit_scale else a * self.action_scale), logp
+
+
+def make_policy(
+    cfg: Config, obs_dim: int, action_scale: Sequence[float], generator: torch.Generator
+) -> nn.Module:
+    """Build the policy ``agent.algo`` asks for: BT-policy (sspg), π(a|s) (sac) or the flow."""
+    a = cfg.agent
+    if a.algo == 'flow_sac':
+        return FlowPolicy(obs_dim, action_scale, cfg.network, generator, a.flow_transforms,
+                          a.flow_hidden_dim)
+    return BTPolicy(obs_dim, action_scale, cfg.network, generator, belief_input=a.algo == 'sspg')
