@@ -1,13 +1,15 @@
 """
 Positional-bandit expressiveness figure: SSPG against SAC on the same plumbing (spec §9).
 
-Trains both agents with ``config/bandit.yaml`` for each goal count, draws 400 sampled evaluation
-actions from each (SAC too: its stochastic policy, not its mean), and writes a scatter plot and a
-CSV of goal-assignment frequencies, and the quantised transition matrix of SSPG's BT-policy (paper
-App. F.1): 1000 beliefs drawn uniformly within 0.2 of each goal; entry (i, j) is the mean over the
-beliefs near goal i of the total BT density of the beliefs near goal j, normalised per row::
+Trains SSPG, SAC and (``--flow-steps`` > 0) the paper's flow-SAC baseline with
+``config/bandit.yaml`` for each goal count, draws 400 sampled evaluation actions from each (SAC
+too: its stochastic policy, not its mean), and writes a scatter plot (paper Figure 4) and a CSV of
+goal-assignment frequencies, and the quantised transition matrix of SSPG's BT-policy (paper App.
+F.1, Figure 12): 1000 beliefs drawn uniformly within 0.2 of each goal; entry (i, j) is the mean
+over the beliefs near goal i of the total BT density of the beliefs near goal j, normalised per
+row. Flow SAC trains for ``--flow-steps`` env steps (the paper: 1M)::
 
-    .venv/bin/python scripts/bandit_figure.py --goals 3 --out docs/figures
+    .venv/bin/python scripts/bandit_figure.py --goals 2 3 4 --flow-steps 1000000 --out docs/figures
 """
 
 import argparse
@@ -17,7 +19,7 @@ from pathlib import Path
 import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
-from sspg_ros.config import load_config, sac_config
+from sspg_ros.config import agent_config, load_config
 from sspg_ros.core.distributions import tanh_gaussian_log_prob
 from sspg_ros.training import Trainer
 import torch
@@ -50,39 +52,48 @@ def transition_matrix(agent, env, n: int = 1000, radius: float = 0.2, seed: int 
 
 
 def sample_actions(algo: str, goals: int, seed: int, out: Path, n: int = 400,
-                   alpha: float | None = None):
+                   alpha: float | None = None, steps: int | None = None):
     """Train one agent (α from config/bandit.yaml unless given); return (env, actions, agent)."""
     cfg = load_config('config/bandit.yaml')
     cfg = cfg.replace('train', env=f'bandit-{goals}goal-2d', seed=seed)
     if alpha is not None:
         cfg = cfg.replace('agent', init_alpha=alpha)
-    if algo == 'sac':
-        cfg = sac_config(cfg).replace('reasoning', eval_action='sample')
+    if steps is not None:
+        cfg = cfg.replace('train', total_steps=steps, eval_every=max(steps // 4, 1),
+                          checkpoint_every=max(steps // 20, 1000))
+    cfg = agent_config(cfg, algo)
+    if algo != 'sspg':  # sampled actions: the stochastic policy, not its mean
+        cfg = cfg.replace('reasoning', eval_action='sample')
     run_dir = out / f'{algo}_{goals}goal_seed{seed}' / f'alpha{cfg.agent.init_alpha:g}'
-    trainer = Trainer(cfg, run_dir, resume=False, log=lambda s: None)
+    trainer = Trainer(cfg, run_dir, resume=steps is not None, log=lambda s: None)
     trainer.run(progress=False)
     actions = np.array([trainer.agent.actor.act(np.zeros(1), 'eval')[0] for _ in range(n)])
     return trainer.env, actions, trainer.agent
 
 
 def main() -> None:
-    matplotlib.use('Agg')
     """Write docs/figures/bandit_scatter.png and bandit_frequencies.csv."""
+    matplotlib.use('Agg')
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--goals', type=int, nargs='+', default=[3])
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--out', type=Path, default=Path('docs/figures'))
     p.add_argument('--runs', type=Path, default=Path('runs/bandit'))
+    p.add_argument('--flow-steps', type=int, default=0,
+                   help='train flow SAC for this many env steps (0: leave it out; paper: 1M)')
     args = p.parse_args()
+    agents = ('sspg', 'sac') + (('flow_sac',) if args.flow_steps else ())
     args.out.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(len(args.goals), 2, figsize=(7, 3.4 * len(args.goals)),
-                             squeeze=False)
+    fig, axes = plt.subplots(len(args.goals), len(agents),
+                             figsize=(3.5 * len(agents), 3.4 * len(args.goals)), squeeze=False)
     header = ','.join(f'goal{i}' for i in range(max(args.goals)))
     rows = [f'goals,algo,seed,{header},mean_reward']
     matrices = []
     for r, goals in enumerate(args.goals):
-        for c, algo in enumerate(('sspg', 'sac')):
-            env, actions, agent = sample_actions(algo, goals, args.seed, args.runs)
+        for c, algo in enumerate(agents):
+            env, actions, agent = sample_actions(
+                algo, goals, args.seed, args.runs,
+                steps=args.flow_steps if algo == 'flow_sac' else None)
             if algo == 'sspg':
                 matrices.append((goals, transition_matrix(agent, env, seed=args.seed)))
             freq = np.bincount(env.nearest_goal(actions), minlength=goals) / len(actions)
@@ -95,7 +106,8 @@ def main() -> None:
             ax.set_xlim(-1, 1)
             ax.set_ylim(-1, 1)
             ax.set_aspect('equal')
-            ax.set_title(f'{algo.upper()}, {goals} goals: ' + ' '.join(f'{f:.2f}' for f in freq),
+            name = {'sspg': 'SSPG', 'sac': 'SAC', 'flow_sac': 'flow SAC'}[algo]
+            ax.set_title(f'{name}, {goals} goals: ' + ' '.join(f'{f:.2f}' for f in freq),
                          fontsize=9)
             print(rows[-1])
     fig.tight_layout()
