@@ -64,7 +64,8 @@ def sample_actions(algo: str, goals: int, seed: int, out: Path, n: int = 400,
     cfg = agent_config(cfg, algo)
     if algo != 'sspg':  # sampled actions: the stochastic policy, not its mean
         cfg = cfg.replace('reasoning', eval_action='sample')
-    run_dir = out / f'{algo}_{goals}goal_seed{seed}' / f'alpha{cfg.agent.init_alpha:g}'
+    run_dir = (out / f'{algo}_{goals}goal_seed{seed}'
+               / f'alpha{cfg.agent.init_alpha:g}_steps{cfg.train.total_steps}')
     trainer = Trainer(cfg, run_dir, resume=steps is not None, log=lambda s: None)
     trainer.run(progress=False)
     actions = np.array([trainer.agent.actor.act(np.zeros(1), 'eval')[0] for _ in range(n)])
@@ -81,6 +82,9 @@ def main() -> None:
     p.add_argument('--runs', type=Path, default=Path('runs/bandit'))
     p.add_argument('--flow-steps', type=int, default=0,
                    help='train flow SAC for this many env steps (0: leave it out; paper: 1M)')
+    p.add_argument('--steps', type=int, default=None,
+                   help='env steps of SSPG and SAC (default: config/bandit.yaml: 1000)')
+    p.add_argument('--suffix', default='', help='appended to the output file names')
     args = p.parse_args()
     agents = ('sspg', 'sac') + (('flow_sac',) if args.flow_steps else ())
     args.out.mkdir(parents=True, exist_ok=True)
@@ -93,7 +97,7 @@ def main() -> None:
         for c, algo in enumerate(agents):
             env, actions, agent = sample_actions(
                 algo, goals, args.seed, args.runs,
-                steps=args.flow_steps if algo == 'flow_sac' else None)
+                steps=args.flow_steps if algo == 'flow_sac' else args.steps)
             if algo == 'sspg':
                 matrices.append((goals, transition_matrix(agent, env, seed=args.seed)))
             freq = np.bincount(env.nearest_goal(actions), minlength=goals) / len(actions)
@@ -111,8 +115,8 @@ def main() -> None:
                          fontsize=9)
             print(rows[-1])
     fig.tight_layout()
-    fig.savefig(args.out / 'bandit_scatter.png', dpi=90)
-    (args.out / 'bandit_frequencies.csv').write_text('\n'.join(rows) + '\n')
+    fig.savefig(args.out / f'bandit_scatter{args.suffix}.png', dpi=90)
+    (args.out / f'bandit_frequencies{args.suffix}.csv').write_text('\n'.join(rows) + '\n')
     fig, axes = plt.subplots(1, len(matrices), figsize=(3.2 * len(matrices), 3), squeeze=False)
     lines = ['goals,from_goal,' + ','.join(f'to_goal{j}' for j in range(max(args.goals)))]
     for ax, (goals, m) in zip(axes[0], matrices):
@@ -126,9 +130,9 @@ def main() -> None:
         ax.set_title(f'{goals} goals')
         print(f'{goals} goals transition matrix:\n{np.round(m, 3)}')
     fig.tight_layout()
-    fig.savefig(args.out / 'bandit_transition_matrix.png', dpi=90)
+    fig.savefig(args.out / f'bandit_transition_matrix{args.suffix}.png', dpi=90)
     plt.close(fig)
-    (args.out / 'bandit_transition_matrix.csv').write_text('\n'.join(lines) + '\n')
+    (args.out / f'bandit_transition_matrix{args.suffix}.csv').write_text('\n'.join(lines) + '\n')
 
 
 if __name__ == '__main__':
