@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from dataclasses import dataclass, field
+import fnmatch
 import itertools
 import json
 import os
@@ -216,10 +217,11 @@ def _tune_trial(config: dict[str, Any]) -> None:
 
 
 def run_sweep(exp: Experiment, address: str | None = None,
-              max_concurrent: int | None = None) -> int:
-    """Run every unfinished trial on Ray Tune; return the number that failed."""
-    todo = [t for t in exp.trials if not (exp.out / t.name / DONE).exists()]
-    print(f'sweep {exp.name}: {len(exp.trials)} trials, {len(exp.trials) - len(todo)} finished, '
+              max_concurrent: int | None = None, only: str | None = None) -> int:
+    """Run every unfinished trial (whose name matches ``only``) on Ray Tune; count failures."""
+    trials = [t for t in exp.trials if only is None or fnmatch.fnmatch(t.name, only)]
+    todo = [t for t in trials if not (exp.out / t.name / DONE).exists()]
+    print(f'sweep {exp.name}: {len(trials)} trials, {len(trials) - len(todo)} finished, '
           f'{len(todo)} to run, into {exp.out}', flush=True)
     if not todo:
         return 0
@@ -258,6 +260,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--out', type=Path, help="sweep directory (default: the file's out key)")
     p.add_argument('--address', help='a Ray cluster to run on (default: local Ray)')
     p.add_argument('--max-concurrent', type=int, help='concurrent trials (default: CPUs)')
+    p.add_argument('--only', metavar='GLOB',
+                   help="run only the trials whose names match, e.g. '*_sac_seed*'")
     p.add_argument('--list', action='store_true',
                    help='print the trials and their state, run none')
     args = p.parse_args(argv)
@@ -273,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
                      'started' if (d / 'checkpoint' / 'meta.json').exists() else 'not started')
             print(f'{t.name}: {state}')
         return 0
-    return 1 if run_sweep(exp, args.address, args.max_concurrent) else 0
+    return 1 if run_sweep(exp, args.address, args.max_concurrent, args.only) else 0
 
 
 if __name__ == '__main__':
