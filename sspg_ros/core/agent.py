@@ -2,7 +2,8 @@
 The SSPG learner: critic, actor and temperature updates on top of an ``Actor`` (spec §6).
 
 SAC is the same class with ``agent.algo = 'sac'``: a policy π(a|s) without belief input, one
-reasoning step, the same critics, penalties, losses and schedule (spec §7).
+reasoning step, the same critics, penalties, losses and schedule (spec §7); ``'flow_sac'`` swaps
+that policy for the paper's normalising-flow baseline (spec §9).
 """
 
 from __future__ import annotations
@@ -193,18 +194,14 @@ class Agent:
         a = self.cfg.agent
         if isinstance(self.policy, FlowPolicy):  # SAC's target with the flow's draw (spec §9)
             next_action, next_logp = self.policy.sample(batch.next_obs, self.train_gen)
-            next_v = losses.penalised_value(self.target(batch.next_obs, next_action),
-                                            a.target_penalty)
-            y = losses.td_target(batch.reward, batch.terminated, next_v, next_logp, alpha,
-                                 a.gamma)
-            return y, next_action
-        length = self._chain_length(self.actor.steps.target_length)
-        chain = rollout(self.policy, batch.next_obs, batch.action, length, self.train_gen)
-        next_action = chain.beliefs[:, -1]
-        if a.unbiased_logprobs and length > 1:
-            next_logp = mixture_log_prob(chain.u, chain.mu, chain.log_std, True)[:, -1]
-        else:  # only the last draw's row of the [L, L] matrix is needed
-            next_logp = mixture_log_prob(chain.u[:, -1:], chain.mu, chain.log_std)[:, 0]
+        else:
+            length = self._chain_length(self.actor.steps.target_length)
+            chain = rollout(self.policy, batch.next_obs, batch.action, length, self.train_gen)
+            next_action = chain.beliefs[:, -1]
+            if a.unbiased_logprobs and length > 1:
+                next_logp = mixture_log_prob(chain.u, chain.mu, chain.log_std, True)[:, -1]
+            else:  # only the last draw's row of the [L, L] matrix is needed
+                next_logp = mixture_log_prob(chain.u[:, -1:], chain.mu, chain.log_std)[:, 0]
         next_v = losses.penalised_value(self.target(batch.next_obs, next_action), a.target_penalty)
         y = losses.td_target(batch.reward, batch.terminated, next_v, next_logp, alpha, a.gamma)
         return y, next_action
