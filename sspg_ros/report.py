@@ -14,7 +14,8 @@ with ``rliable``):
 - the **probability of improvement** P(A > B) of the experiment's ``compare`` pair, with its
   interval;
 - **sample-efficiency curves** (IQM across seeds of the normalised evaluation return against env
-  steps, a run that stopped early carries its last evaluation forward) and **performance profiles**
+  steps; a finished run that stopped early carries its last evaluation forward, a curve ends where
+  its shortest unfinished run does) and **performance profiles**
   (the fraction of runs above each normalised score τ);
 - wall time per trial.
 
@@ -176,6 +177,8 @@ def _curves(runs: list[dict[str, Any]], agent: str, tasks: list[str],
         idx = np.searchsorted(r['env_steps'], grid, side='right') - 1
         vals = r['eval_return'][np.clip(idx, 0, None)]
         vals = np.where(idx >= 0, vals, np.nan)
+        if not r['finished']:  # a run still going has no value past its last evaluation
+            vals = np.where(grid > r['env_steps'][-1], np.nan, vals)
         return norm(r['task'], vals)
     return grid, score_matrix(runs, agent, tasks, on_grid)
 
