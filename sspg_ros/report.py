@@ -164,7 +164,8 @@ def report(sweep: Path, out: Path, last_steps: int | None = None,
         w.writeheader()
         w.writerows(rows)
     _figures(runs, agents, tasks, norm, out)
-    _markdown(out, sweep, runs, rows, poi, last, exp is not None and bool(exp.normalise))
+    _markdown(out, sweep, runs, rows, poi, last, exp is not None and bool(exp.normalise),
+              experiment)
     return {'aggregate': rows, 'probability_of_improvement': poi}
 
 
@@ -232,12 +233,15 @@ def _figures(runs: list[dict[str, Any]], agents: list[str], tasks: list[str], no
 
 
 def _markdown(out: Path, sweep: Path, runs: list[dict[str, Any]], rows: list[dict[str, Any]],
-              poi: list[dict[str, Any]], last: int, normalised: bool) -> None:
+              poi: list[dict[str, Any]], last: int, normalised: bool,
+              experiment: Path | None = None) -> None:
     kind = 'normalised score' if normalised else 'score'
+    exp_arg = f' --experiment {experiment}' if experiment else ''
     lines = [f'# Sweep `{sweep.name}`', '',
              f'Score of a run: its mean evaluation return over its last {last} env steps. '
              f'IQM and mean of the {kind} with 95% stratified-bootstrap intervals (rliable, '
-             f'{REPS} resamples). Regenerate: `python -m sspg_ros.report {sweep} --out {out}`.',
+             f'{REPS} resamples). Regenerate: `python -m sspg_ros.report {sweep}{exp_arg} '
+             f'--out {out}`.',
              '', '| tasks | agent | runs | IQM [95% CI] | mean [95% CI] |',
              '|---|---|---|---|---|']
     for r in rows:
