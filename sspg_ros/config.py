@@ -38,6 +38,36 @@ class NetworkConfig:
     """'modern': number of residual blocks. 'mlp': number of hidden layers."""
     layer_norm_eps: float = 1e-3
     """LayerNorm epsilon (Keras default, spec §2.2)."""
+    init: Literal['mujoco', 'dmc'] = 'mujoco'
+    """
+    Orthogonal-init gains. 'mujoco': √2, last layer 0.01·√2 (spec §2.2, §3.1). 'dmc': the DMC
+    code's weight_init, gain 1 for every policy layer and √2 for every critic layer (spec §8).
+    """
+
+
+@dataclass(frozen=True)
+class PixelConfig:
+    """
+    Observations from a camera: the DrQ-v2 encoder of the official DMC code (spec §8).
+
+    Used when ``train.observation`` is 'pixels'. A frame is a camera image [3, size, size] uint8;
+    the networks see ``frame_stack`` of them stacked on the channel axis, scaled to x/255 − 0.5.
+    """
+
+    size: int = 84
+    """Rendered image height and width in pixels (spec §8: 84)."""
+    camera: int = -1
+    """dm_control camera id; −1: the code's choice, 2 for quadruped and 0 otherwise."""
+    frame_stack: int = 3
+    """Frames stacked into one observation (spec §8: 3)."""
+    conv_layers: int = 4
+    """3×3 convolutions, the first with stride 2 and the rest stride 1 (spec §8: 4)."""
+    conv_filters: int = 32
+    """Filters of every convolution (spec §8: 32)."""
+    feature_dim: int = 50
+    """Width of the actor's and the critics' trunk Linear → LayerNorm → tanh (spec §8: 50)."""
+    aug_pad: int = 4
+    """Random-shift augmentation of s and s′ by up to this many pixels; 0 disables (spec §8)."""
 
 
 @dataclass(frozen=True)
@@ -150,6 +180,25 @@ class AgentConfig:
     """
     batch_size: int = 256
     """Minibatch size."""
+    n_step: int = 1
+    """
+    n of the n-step TD target; > 1 needs pixel observations (their replay, spec §8: 3, 1 for
+    walker_*).
+    """
+    alpha_loss: Literal['log_alpha', 'alpha'] = 'log_alpha'
+    """
+    Temperature loss: −log α·sg(log π + H̄) (MuJoCo code) or α·sg(−log π − H̄), whose gradient
+    carries an extra factor α (DMC code, spec §8).
+    """
+    target_entropy_anneal: int = 0
+    """
+    Agent steps over which H̄ moves linearly from ``target_entropy_start``·d to
+    ``target_entropy_end``·d (DMC code, spec §8: 100k for easy tasks); 0: a fixed H̄.
+    """
+    target_entropy_start: float = 0.5
+    """Per-dimension H̄ at step 0 of the annealing (spec §8)."""
+    target_entropy_end: float = -1.0
+    """Per-dimension H̄ once the annealing is over (spec §8)."""
 
 
 @dataclass(frozen=True)
@@ -179,6 +228,10 @@ class TrainConfig:
     """Replay capacity in transitions."""
     max_episode_steps: int = 1000
     """Episode time limit; reaching it is a truncation, bootstrapped (spec §6.2)."""
+    observation: Literal['state', 'pixels'] = 'state'
+    """What the agent sees: the task's state vector or camera frames (the ``pixels`` section)."""
+    action_repeat: int = 1
+    """Apply each action this many env steps, summing rewards; one agent step (spec §8: 2)."""
     eval_every: int = 1000
     """Evaluate every this many env steps (an epoch)."""
     eval_episodes: int = 3
@@ -204,6 +257,7 @@ class Config:
     reasoning: ReasoningConfig = field(default_factory=ReasoningConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    pixels: PixelConfig = field(default_factory=PixelConfig)
 
     def __post_init__(self) -> None:
         """Refuse combinations of values that cannot work."""
@@ -222,7 +276,7 @@ class Config:
 
 def validate(cfg: Config) -> None:
     """Raise ConfigError naming the field and value of any impossible setting."""
-    r, a, t, n = cfg.reasoning, cfg.agent, cfg.train, cfg.network
+    r, a, t, n, p = cfg.reasoning, cfg.agent, cfg.train, cfg.network, cfg.pixels
     checks = [
         (
             r.num_chains >= 2 or r.fixed_steps is not None or a.algo != 'sspg',
@@ -276,6 +330,42 @@ def validate(cfg: Config) -> None:
             f'train.eval_every={t.eval_every}, train.eval_episodes={t.eval_episodes} invalid',
         ),
         (t.max_episode_steps >= 1, f'train.max_episode_steps={t.max_episode_steps} must be >= 1'),
+        (t.action_repeat >= 1, f'train.action_repeat={t.action_repeat} must be >= 1'),
+        (a.n_step >= 1, f'agent.n_step={a.n_step} must be >= 1'),
+        (
+            a.n_step == 1 or t.observation == 'pixels',
+            f'agent.n_step={a.n_step} needs train.observation=pixels (the frame replay '
+            'computes n-step returns; the state replay stores single steps)',
+        ),
+        (
+            a.n_step == 1 or t.learning_starts > a.n_step,
+            f'train.learning_starts={t.learning_starts} must exceed agent.n_step={a.n_step}',
+        ),
+        (
+            a.target_entropy_anneal >= 0,
+            f'agent.target_entropy_anneal={a.target_entropy_anneal} must be >= 0',
+        ),
+        (
+            a.target_entropy_anneal == 0 or a.target_entropy is None,
+            f'agent.target_entropy={a.target_entropy} with agent.target_entropy_anneal='
+            f'{a.target_entropy_anneal}: choose a fixed or an annealed target entropy',
+        ),
+        (
+            p.size >= 16 and p.frame_stack >= 1 and p.conv_layers >= 1 and p.conv_filters >= 1
+            and p.feature_dim >= 1 and p.aug_pad >= 0,
+            f'pixels: size={p.size} (>= 16), frame_stack={p.frame_stack}, conv_layers='
+            f'{p.conv_layers}, conv_filters={p.conv_filters}, feature_dim={p.feature_dim} '
+            f'(>= 1), aug_pad={p.aug_pad} (>= 0)',
+        ),
+        (
+            p.size - 2 * p.conv_layers >= 4,
+            f'pixels.size={p.size} is too small for pixels.conv_layers={p.conv_layers}',
+        ),
+        (
+            t.observation == 'state' or t.env.startswith('dmc:'),
+            f'train.observation=pixels with train.env={t.env!r}: pixels come from dm_control '
+            "tasks ('dmc:<domain>-<task>')",
+        ),
         (
             re.fullmatch(r'auto|cpu|cuda(:[0-9]+)?', t.device) is not None,
             f"train.device={t.device!r}: expected 'auto', 'cpu', 'cuda' or 'cuda:N'",
@@ -295,6 +385,9 @@ def validate(cfg: Config) -> None:
     if a.algo == 'flow_sac' and not (a.flow_transforms >= 1 and a.flow_hidden_dim >= 1):
         raise ConfigError(f'agent.flow_transforms={a.flow_transforms}, agent.flow_hidden_dim='
                           f'{a.flow_hidden_dim} must be >= 1')
+    if a.algo == 'flow_sac' and t.observation == 'pixels':
+        raise ConfigError('agent.algo=flow_sac with train.observation=pixels: the flow policy '
+                          "is the bandits' baseline and has no pixel encoder")
 
 
 def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:

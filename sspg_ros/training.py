@@ -22,6 +22,7 @@ import numpy as np
 from sspg_ros.config import Config
 from sspg_ros.core.agent import Agent
 from sspg_ros.core.learner import Learner
+from sspg_ros.core.pixels import FrameStack
 from sspg_ros.envs import Env, make_env
 import torch
 
@@ -56,14 +57,29 @@ class LoopState:
     next_checkpoint: int = 0
 
 
+def observer(cfg: Config, env: Env) -> Callable[[np.ndarray, bool], np.ndarray]:
+    """
+    Return what the agent sees of an env observation: itself, or a pixel task's frame stack.
+
+    Call it with ``first=True`` on a reset's observation.
+    """
+    if not env.spec.pixels:
+        return lambda obs, first: obs
+    stack = FrameStack(cfg.pixels.frame_stack)
+    return lambda obs, first: stack.reset(obs) if first else stack.push(obs)
+
+
 def evaluate(agent: Agent, env: Env, episodes: int) -> tuple[float, float, float]:
     """Evaluate with the eval memory, N̂ untouched (spec §4.6): mean, std return, mean length."""
     returns, lengths = [], []
+    see = observer(agent.cfg, env)
     for _ in range(episodes):
         obs, done, ret, n = env.reset(), False, 0.0, 0
+        obs = see(obs, True)
         while not done:
             action, _ = agent.actor.act(obs, 'eval')
             obs, r, term, trunc = env.step(action)
+            obs = see(obs, False)
             ret, n, done = ret + r, n + 1, term or trunc
         returns.append(ret)
         lengths.append(n)
@@ -80,8 +96,9 @@ class Trainer:
         t = cfg.train
         if t.torch_threads > 0:
             torch.set_num_threads(t.torch_threads)
-        self.env = make_env(t.env, t.max_episode_steps)
-        self.eval_env = make_env(t.env, t.max_episode_steps)
+        self.env = make_env(t.env, t.max_episode_steps, cfg)
+        self.eval_env = make_env(t.env, t.max_episode_steps, cfg)
+        self.see = observer(cfg, self.env)
         self.state = LoopState(next_checkpoint=t.checkpoint_every)
         self.rows: list[dict[str, Any]] = []
         self.out.mkdir(parents=True, exist_ok=True)
@@ -93,6 +110,7 @@ class Trainer:
             self.env.set_rng_state(loop['env_rng'])
             self.eval_env.set_rng_state(loop['eval_env_rng'])
             self.obs = self.env.reset()
+            self.seen = self.see(self.obs, True)
             done = self.state.env_steps
             self.rows = [r for r in self._read_rows() if int(r['env_steps']) <= done]
             self._write_rows()
@@ -100,6 +118,7 @@ class Trainer:
         else:
             self.learner = Learner(cfg, self.env.spec)
             self.obs = self.env.reset(seed=t.seed)
+            self.seen = self.see(self.obs, True)  # what the agent sees: obs or a frame stack
             self.eval_env.reset(seed=t.seed + 100)
         self.agent, self.replay = self.learner.agent, self.learner.replay
         from torch.utils.tensorboard import SummaryWriter
@@ -150,12 +169,13 @@ class Trainer:
                 # warm-up draws share the batch sampler's generator (as they always have)
                 action = actor.random_action(learner.rng)
             else:
-                action, _ = actor.act(self.obs, 'explore')
+                action, _ = actor.act(self.seen, 'explore')
             next_obs, reward, term, trunc = self.env.step(action)
             # the actor in this process has already counted its decision into N̂
             learner.add(self.obs, action, reward, next_obs, term, trunc)
             learner.update()
             self.obs = next_obs
+            self.seen = self.see(next_obs, False)
             st.env_steps += 1
             st.episode_return += reward
             st.episode_length += 1
@@ -173,6 +193,7 @@ class Trainer:
                     st.wall_s = wall0 + time.perf_counter() - start
                     self.save()
                 self.obs = self.env.reset()
+                self.seen = self.see(self.obs, True)
             if not math.isfinite(reward):
                 raise RuntimeError(f'non-finite reward {reward} at env step {st.env_steps}')
         st.wall_s = wall0 + time.perf_counter() - start

@@ -15,6 +15,7 @@ from sspg_ros.config import Config
 from sspg_ros.core.contracts import ActInfo, EnvSpec
 from sspg_ros.core.losses import penalised_value
 from sspg_ros.core.networks import BTPolicy, CriticEnsemble, FlowPolicy
+from sspg_ros.core.pixels import PixelEncoder
 from sspg_ros.core.reasoning import Reasoner, StepsEstimator
 import torch
 from torch import Tensor
@@ -39,8 +40,16 @@ class Actor:
         generator: torch.Generator,
         init_generator: torch.Generator,
         critic: CriticEnsemble | None = None,
+        encoder: PixelEncoder | None = None,
     ) -> None:
+        """
+        Act with ``policy``; ``critic`` serves the argmax_q read-out.
+
+        ``encoder`` (pixel tasks, spec §8) maps a stack of frames to the features the policy's
+        trunk reads; observations are then [3·frame_stack, H, W] uint8 arrays.
+        """
         self.cfg, self.spec, self.policy, self.critic = cfg, spec, policy, critic
+        self.encoder = encoder
         r = cfg.reasoning
         self.num_chains = r.num_chains
         self.gen = generator
@@ -62,8 +71,15 @@ class Actor:
             * scale
             for mode in ('explore', 'eval')
         }
-        self._obs = torch.zeros(spec.obs_dim)
+        # what the policy's body sees: the observation, or a pixel policy's trunk features
+        self._obs = torch.zeros(policy.obs_dim)
         self._obs_np = self._obs.numpy()
+        self._encoded: Tensor | None = None  # encoder features of the last pixel observation
+        if encoder is not None:
+            k, (_, h, w) = cfg.pixels.frame_stack, spec.obs_shape
+            self.obs_shape: tuple[int, ...] = (3 * k, h, w)
+        else:
+            self.obs_shape = (spec.obs_dim,)
 
     def reset_memory(self, mode: Mode | None = None) -> None:
         """Re-draw a memory (both if mode is None) uniformly in [−c, c]^d (a node's ~/reset)."""
@@ -83,9 +99,29 @@ class Actor:
             return False
         if any(mine[k].shape != theirs[k].shape for k in mine):
             return False
+        if (self.encoder is None) != (other.encoder is None):
+            return False
+        if self.encoder is not None and other.encoder is not None:
+            enc_mine, enc_theirs = self.encoder.state_dict(), other.encoder.state_dict()
+            if any(enc_mine[k].shape != v.shape for k, v in enc_theirs.items()):
+                return False
+            self.encoder.load_state_dict(enc_theirs)
         self.policy.load_state_dict(theirs)  # copies in place: the acting loop's views stay valid
         self.policy.body.stale = other.policy.body.stale
         return True
+
+    def _observe(self, obs: np.ndarray) -> None:
+        """Load an observation into the acting buffer (pixels: encode, then the policy trunk)."""
+        if self.encoder is None:
+            self._obs_np[:] = obs
+            return
+        frames = np.asarray(obs)
+        if frames.shape != self.obs_shape:
+            raise ValueError(f'pixel observation has shape {frames.shape}, this policy reads '
+                             f'{self.obs_shape} (3·frame_stack, height, width)')
+        h = self.encoder(torch.from_numpy(np.ascontiguousarray(frames)).unsqueeze(0))
+        self._encoded = h
+        self._obs.copy_(self.policy.features(h)[0])
 
     def set_num_chains(self, num_chains: int) -> None:
         """Change M (a deployment knob): new reasoning buffers, both memories re-drawn."""
@@ -122,8 +158,8 @@ class Actor:
         r = self.cfg.reasoning
         if max_steps is None:
             max_steps = r.eval_max_steps if (mode == 'eval' and r.eval_max_steps) else r.max_steps
-        self._obs_np[:] = obs
         with torch.no_grad():
+            self._observe(obs)
             res = self.reasoner.run(
                 self._obs,
                 self.memory[mode],
@@ -153,7 +189,7 @@ class Actor:
 
     def _act_flow(self, obs: np.ndarray, mode: Mode) -> tuple[np.ndarray, ActInfo]:
         """One draw of the flow policy (flow SAC does not reason); 'mean' reads out ε = 0."""
-        self._obs_np[:] = obs
+        self._observe(obs)
         deterministic = mode == 'eval' and self.cfg.reasoning.eval_action == 'mean'
         with torch.no_grad():
             a, _ = self.policy.sample(self._obs.unsqueeze(0), self.gen, deterministic)
@@ -180,11 +216,17 @@ class Actor:
             raise ValueError(
                 "reasoning.eval_action='argmax_q' needs the critic; load the full checkpoint"
             )
-        cand = beliefs.reshape(-1, beliefs.shape[-1])
+        # candidates: every visited belief and c·tanh(μ(s, b)) at each chain's final belief
+        # (the DMC code's deterministic_test_sampling, spec §8, §13)
+        mu, _ = self.policy(self.policy.inputs(self._obs.expand(final.shape[0], -1), final))
+        means = torch.tanh(mu) * self.policy.action_scale
+        cand = torch.cat([beliefs.reshape(-1, beliefs.shape[-1]), means])
         self.critic.body.ensure_projected()
         dev = self.critic.body.weight[0].device  # the learner's device (acting is on the CPU)
-        obs = self._obs.to(dev).expand(cand.shape[0], -1)
-        v = penalised_value(self.critic(obs, cand.to(dev)), self.cfg.agent.target_penalty)
+        state = self._obs if self._encoded is None else self._encoded[0]
+        feats = self.critic.features(state.to(dev)).expand(cand.shape[0], -1)
+        q = self.critic(feats, cand.to(dev), encoded=True)
+        v = penalised_value(q, self.cfg.agent.target_penalty)
         return cand[int(torch.argmax(v))].numpy().astype(np.float64)
 
     def random_action(self, rng: np.random.Generator) -> np.ndarray:

@@ -18,7 +18,9 @@ from sspg_ros.core import losses
 from sspg_ros.core.actor import Actor
 from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.distributions import mixture_log_prob
-from sspg_ros.core.networks import BTPolicy, CriticEnsemble, FlowPolicy, make_policy
+from sspg_ros.core.networks import (BTPolicy, CriticEnsemble, FlowPolicy, make_encoder,
+                                    make_policy)
+from sspg_ros.core.pixels import annealed_target_entropy, random_shift
 from sspg_ros.core.replay import Batch
 import torch
 from torch import nn, Tensor
@@ -68,8 +70,15 @@ def rollout(
     """
     beliefs, us, mus, stds = [], [], [], []
     b, scale = b0, None if policy.unit_scale else policy.action_scale
+    # A pixel policy's trunk runs once per chain, live for the live steps and as the frozen copy
+    # for the others (the DMC code's frozen trunk, spec §8); a state policy sees s itself.
+    live = policy.features(s)
+    frozen = live
+    if policy.trunk is not None and 0 <= live_steps < length:
+        frozen = policy.features(s, detached=True)
     for i in range(length):
-        inp = policy.inputs(s, b.detach() if detach_inputs else b)
+        inp = policy.inputs(frozen if 0 <= live_steps <= i else live,
+                            b.detach() if detach_inputs else b)
         mu, log_std = policy(inp, detached=0 <= live_steps <= i)
         eps = torch.randn(mu.shape, generator=generator, device=mu.device)
         u = mu + log_std.exp() * eps
@@ -112,9 +121,14 @@ class Agent:
         self.init_gen = torch.Generator().manual_seed(seed)
         self.act_gen = torch.Generator().manual_seed(seed + 1)
         self.train_gen = torch.Generator(device=dev).manual_seed(seed + 2)
-        acting_policy = make_policy(cfg, spec.obs_dim, spec.action_scale, self.init_gen)
+        # Pixels (spec §8): a conv encoder trained by the critic loss feeds the policy's and the
+        # critics' trunks, which see pixels.feature_dim features; a state task has none of them.
+        encoder = make_encoder(cfg, self.init_gen)
+        trunk_in = None if encoder is None else encoder.repr_dim
+        obs_dim = spec.obs_dim if encoder is None else cfg.pixels.feature_dim
+        acting_policy = make_policy(cfg, obs_dim, spec.action_scale, self.init_gen, trunk_in)
         critic = CriticEnsemble(
-            spec.obs_dim, spec.action_dim, a.num_critics, cfg.network, self.init_gen
+            obs_dim, spec.action_dim, a.num_critics, cfg.network, self.init_gen, trunk_in
         )
         # Acting stays on the CPU (64 chains of a small network: kernel launches would dominate
         # on a GPU). On the CPU the learner and the actor share one policy; on another device the
@@ -122,22 +136,40 @@ class Agent:
         if acting_copy is None:
             acting_copy = dev.type != 'cpu'
         self.policy = copy.deepcopy(acting_policy).to(dev) if acting_copy else acting_policy
+        self.encoder = None
+        if encoder is not None:
+            self.encoder = copy.deepcopy(encoder).to(dev) if acting_copy else encoder
         self.critic = critic.to(dev)
+        # the target critic copies the critics with their trunk, not the encoder (spec §8)
         self.target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(a.init_alpha), device=dev))
-        self.actor = Actor(cfg, spec, acting_policy, self.act_gen, self.init_gen, self.critic)
+        self.actor = Actor(cfg, spec, acting_policy, self.act_gen, self.init_gen, self.critic,
+                           encoder)
         betas = (0.9, 0.999)
         self.actor_opt = _adam(list(self.policy.parameters()), a.actor_lr, betas, a.adam_eps)
         self.critic_opt = _adam(list(self.critic.parameters()), a.critic_lr, betas, a.adam_eps)
         self.alpha_opt = _adam([self.log_alpha], a.alpha_lr, (a.alpha_beta1, 0.999), a.adam_eps)
+        # the DMC code's encoder optimiser has the critics' learning rate (spec §8: all 1e-4)
+        self.encoder_opt = None if self.encoder is None else _adam(
+            list(self.encoder.parameters()), a.critic_lr, betas, a.adam_eps)
+        self.gamma_n = a.gamma ** a.n_step
         self.target_entropy = (
             a.target_entropy
             if a.target_entropy is not None
             else default_target_entropy(spec.task, spec.action_dim)
         )
+        self.anneal(0)
         self.num_updates = 0
         self._target_params = list(self.target.parameters())
         self._critic_params = list(self.critic.parameters())
+
+    def anneal(self, agent_steps: int) -> None:
+        """Set H̄ for this agent step when ``agent.target_entropy_anneal`` asks (spec §8)."""
+        a = self.cfg.agent
+        if a.target_entropy_anneal:
+            self.target_entropy = annealed_target_entropy(
+                agent_steps, a.target_entropy_anneal, a.target_entropy_start,
+                a.target_entropy_end, self.spec.action_dim)
 
     def _sync_actor(self) -> None:
         """Copy the learner's policy into the actor's CPU copy (a no-op when they are one)."""
@@ -145,6 +177,8 @@ class Agent:
         if acting is not self.policy:
             acting.load_state_dict(self.policy.state_dict())
             acting.body.stale = self.policy.body.stale
+        if self.encoder is not None and self.actor.encoder is not self.encoder:
+            self.actor.encoder.load_state_dict(self.encoder.state_dict())
 
     @property
     def alpha(self) -> Tensor:
@@ -161,11 +195,13 @@ class Agent:
         a = self.cfg.agent
         alpha = self.alpha
         self._project()
+        batch = self._encode(batch)
         y, next_action = self._target(batch, alpha)
         metrics = self._critic_step(batch, y)
         if update_actor:
             b0 = next_action if a.actor_chain_init == 'target_chain' else batch.action
-            loss, logp = self._actor_forward(batch.obs, b0, alpha)
+            # the actor sees the encoder's features detached (spec §8)
+            loss, logp = self._actor_forward(batch.obs.detach(), b0, alpha)
             self._actor_backward(loss)
             metrics.update(actor_loss=loss.detach(), log_prob=logp.detach().mean(), alpha=alpha)
             if a.learn_alpha:
@@ -178,6 +214,23 @@ class Agent:
         """Return a training chain's length: ⌈N̂⌉ (spec §5.3), or ``agent.max_train_chain``."""
         cap = self.cfg.agent.max_train_chain
         return length if cap is None else min(length, cap)
+
+    def _encode(self, batch: Batch) -> Batch:
+        """
+        Pixels: shift-augment s and s′, encode s with and s′ without gradient (spec §8).
+
+        The batch comes back with encoder features in place of the frames; a state batch comes
+        back as it is.
+        """
+        if self.encoder is None:
+            return batch
+        pad = self.cfg.pixels.aug_pad
+        obs = random_shift(batch.obs, pad, self.train_gen)
+        next_obs = random_shift(batch.next_obs, pad, self.train_gen)
+        h = self.encoder(obs)
+        with torch.no_grad():
+            h_next = self.encoder(next_obs)
+        return batch._replace(obs=h, next_obs=h_next)
 
     def _project(self) -> None:
         """Spectral-norm projection of every network whose weights changed (spec §2.2)."""
@@ -203,7 +256,9 @@ class Agent:
             else:  # only the last draw's row of the [L, L] matrix is needed
                 next_logp = mixture_log_prob(chain.u[:, -1:], chain.mu, chain.log_std)[:, 0]
         next_v = losses.penalised_value(self.target(batch.next_obs, next_action), a.target_penalty)
-        y = losses.td_target(batch.reward, batch.terminated, next_v, next_logp, alpha, a.gamma)
+        # n-step (pixels, spec §8): the replay summed the discounted rewards; γ^n bootstraps
+        y = losses.td_target(batch.reward, batch.terminated, next_v, next_logp, alpha,
+                             self.gamma_n)
         return y, next_action
 
     def _critic_loss(self, batch: Batch, y: Tensor) -> tuple[Tensor, Tensor]:
@@ -215,8 +270,12 @@ class Agent:
         """One Adam step of the critic ensemble towards y."""
         critic_loss, q = self._critic_loss(batch, y)
         self.critic_opt.zero_grad(set_to_none=True)
+        if self.encoder_opt is not None:  # the encoder learns from the critic loss only
+            self.encoder_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
+        if self.encoder_opt is not None:
+            self.encoder_opt.step()
         self.critic.body.stale = True
         return {'critic_loss': critic_loss.detach(), 'q_mean': q.detach().mean()}
 
@@ -246,9 +305,10 @@ class Agent:
             chain.u, chain.mu, chain.log_std, a.unbiased_logprobs and length > 1
         )
         self.critic.body.ensure_projected()
-        s_rep = s.unsqueeze(1).expand(-1, length, -1)
+        # the critics' trunk (pixels) once per state, not once per chain position
+        s_rep = self.critic.features(s, detached=True).unsqueeze(1).expand(-1, length, -1)
         v = losses.penalised_value(
-            self.critic(s_rep, chain.beliefs, detached=True), a.actor_penalty
+            self.critic(s_rep, chain.beliefs, detached=True, encoded=True), a.actor_penalty
         )
         return losses.actor_loss(v, logp, alpha), logp
 
@@ -265,7 +325,10 @@ class Agent:
 
     def _alpha_step(self, logp: Tensor) -> Tensor:
         """Temperature step on the actor chain's log-probs (spec §6.6); returns its loss."""
-        alpha_loss = losses.alpha_loss(self.log_alpha, logp, self.target_entropy)
+        if self.cfg.agent.alpha_loss == 'alpha':
+            alpha_loss = losses.alpha_loss_dmc(self.log_alpha, logp, self.target_entropy)
+        else:
+            alpha_loss = losses.alpha_loss(self.log_alpha, logp, self.target_entropy)
         self.alpha_opt.zero_grad(set_to_none=True)
         alpha_loss.backward()
         self.alpha_opt.step()
@@ -278,6 +341,16 @@ class Agent:
 
     # ----- state for checkpoints (safetensors tensors + JSON metadata) -----
 
+    def _optimisers(self) -> list[tuple[str, torch.optim.Optimizer]]:
+        opts: list[tuple[str, torch.optim.Optimizer]] = [
+            ('actor_opt', self.actor_opt),
+            ('critic_opt', self.critic_opt),
+            ('alpha_opt', self.alpha_opt),
+        ]
+        if self.encoder_opt is not None:
+            opts.append(('encoder_opt', self.encoder_opt))
+        return opts
+
     def state_tensors(self) -> dict[str, Tensor]:
         """All learner tensors: networks, optimiser states, log α, memories, generator states."""
         t: dict[str, Tensor] = {}
@@ -285,11 +358,7 @@ class Agent:
             t.update({f'{prefix}.{k}': v for k, v in mod.state_dict().items()})
         t['log_alpha'] = self.log_alpha.detach().reshape(1)
         t = {k: v.cpu() for k, v in t.items()}
-        for name, opt in (
-            ('actor_opt', self.actor_opt),
-            ('critic_opt', self.critic_opt),
-            ('alpha_opt', self.alpha_opt),
-        ):
+        for name, opt in self._optimisers():
             for i, st in opt.state_dict()['state'].items():
                 for k, v in st.items():
                     t[f'{name}.{i}.{k}'] = v.cpu()
@@ -332,11 +401,7 @@ class Agent:
             )
         with torch.no_grad():
             self.log_alpha.copy_(tensors['log_alpha'][0])
-        for name, opt in (
-            ('actor_opt', self.actor_opt),
-            ('critic_opt', self.critic_opt),
-            ('alpha_opt', self.alpha_opt),
-        ):
+        for name, opt in self._optimisers():
             sd = opt.state_dict()
             params = [p for g in opt.param_groups for p in g['params']]
             state: dict[int, dict[str, Tensor]] = {}
@@ -366,6 +431,8 @@ class Agent:
         self.target.body.stale = bool(meta['stale']['target'])
         if self.actor.policy is not self.policy:  # restore_actor filled the actor's CPU copy
             self.policy.load_state_dict(self.actor.policy.state_dict())
+        if self.encoder is not None and self.actor.encoder is not self.encoder:
+            self.encoder.load_state_dict(self.actor.encoder.state_dict())
 
 
 def as_numpy_metrics(metrics: dict[str, Tensor]) -> dict[str, float]:

@@ -6,7 +6,7 @@ A checkpoint is a directory of four files:
 - ``meta.json``: format, format_version, config, spec, N̂ state, env_steps, the SHA-256 of every
   other file, and a trainer's own state (``learner``, ``loop``, ``bag_trainer``);
 - ``policy.safetensors``: BT-policy weights and SN vectors (``policy.*``), action memories
-  (``memory.*``);
+  (``memory.*``), and for a pixel task the encoder acting needs (``encoder.*``);
 - ``learner.safetensors`` (resume only): critics, targets, optimiser states, log α, generator
   states, always stored from the CPU, so a checkpoint written on a GPU loads on a CPU and back;
 - ``replay.safetensors`` (resume only): the filled replay buffer in insertion order.
@@ -34,7 +34,8 @@ from safetensors.torch import load as st_load, save_file
 from sspg_ros.config import Config, config_from_dict, ConfigError
 from sspg_ros.core.actor import Actor
 from sspg_ros.core.contracts import EnvSpec
-from sspg_ros.core.networks import make_policy
+from sspg_ros.core.networks import make_encoder, make_policy
+from sspg_ros.core.pixels import conv_output_size
 from sspg_ros.errors import SspgError
 import torch
 from torch import Tensor
@@ -74,6 +75,8 @@ def policy_tensors(actor: Actor) -> dict[str, Tensor]:
     """Policy weights and memories as a flat tensor dict."""
     t = {f'policy.{k}': v for k, v in actor.policy.state_dict().items()}
     t.update({f'memory.{k}': v for k, v in actor.memory.items()})
+    if actor.encoder is not None:
+        t.update({f'encoder.{k}': v for k, v in actor.encoder.state_dict().items()})
     return t
 
 
@@ -219,6 +222,9 @@ def restore_actor(
         tensors = read_tensors(path, 'policy.safetensors', meta)
     check_keys(path / 'policy.safetensors', tensors, policy_tensors(actor))
     actor.policy.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith('policy.')})
+    if actor.encoder is not None:
+        actor.encoder.load_state_dict(
+            {k[8:]: v for k, v in tensors.items() if k.startswith('encoder.')})
     for mode in actor.memory:
         actor.memory[mode] = tensors[f'memory.{mode}'].clone()
     actor.steps.load(meta['steps'])
@@ -250,8 +256,13 @@ def load_actor(
     tensors = read_tensors(path, 'policy.safetensors', meta)
     _check_network_size(path, tensors, cfg, spec)
     gen = torch.Generator().manual_seed(cfg.train.seed)
-    policy = make_policy(cfg, spec.obs_dim, spec.action_scale, gen)
-    actor = Actor(cfg, spec, policy, torch.Generator().manual_seed(cfg.train.seed + 1), gen)
+    encoder = make_encoder(cfg, gen)
+    obs_dim, trunk_in = spec.obs_dim, None
+    if encoder is not None:
+        obs_dim, trunk_in = cfg.pixels.feature_dim, encoder.repr_dim
+    policy = make_policy(cfg, obs_dim, spec.action_scale, gen, trunk_in)
+    actor = Actor(cfg, spec, policy, torch.Generator().manual_seed(cfg.train.seed + 1), gen,
+                  encoder=encoder)
     restore_actor(actor, path, meta, tensors)
     return actor, meta
 
@@ -268,8 +279,37 @@ def _check_network_size(
     every tensor).
     """
     n, d = cfg.network, spec.action_dim
+    if (cfg.train.observation == 'pixels') != spec.pixels:
+        raise CheckpointError(
+            f'{path / "meta.json"}: field "config.train.observation" is '
+            f'{cfg.train.observation!r} but field "spec.obs_shape" is {list(spec.obs_shape)}')
+    if spec.pixels:
+        p = cfg.pixels
+        want_spec = (3, p.size, p.size)
+        if spec.obs_shape != want_spec:
+            raise CheckpointError(
+                f'{path / "meta.json"}: field "spec.obs_shape" is {list(spec.obs_shape)}, '
+                f'field "config.pixels" asks for {list(want_spec)}')
+        conv0 = tensors.get('encoder.convs.0.weight')
+        want_conv = (p.conv_filters, 3 * p.frame_stack, 3, 3)
+        layers_stored = sum(1 for k in tensors if k.startswith('encoder.convs.')
+                            and k.endswith('.weight'))
+        if conv0 is None or tuple(conv0.shape) != want_conv or layers_stored != p.conv_layers:
+            raise CheckpointError(
+                f'{path / "meta.json"}: field "config.pixels" asks for {p.conv_layers} '
+                f'convolutions, the first shaped {want_conv}; policy.safetensors holds '
+                f'{layers_stored}, the first {None if conv0 is None else tuple(conv0.shape)}')
+        side = conv_output_size(p.size, p.conv_layers)
+        trunk = tensors.get('policy.trunk.linear.weight')
+        want_trunk = (p.feature_dim, p.conv_filters * side * side)
+        if trunk is None or tuple(trunk.shape) != want_trunk:
+            raise CheckpointError(
+                f'{path / "meta.json"}: field "config.pixels" asks for a trunk shaped '
+                f'{want_trunk}; policy.safetensors holds '
+                f'{None if trunk is None else tuple(trunk.shape)}')
     layers = 1 + (2 * n.num_blocks if n.arch == 'modern' else n.num_blocks - 1) + 1
-    in_dim = spec.obs_dim + (d if cfg.agent.algo == 'sspg' else 0)
+    obs_dim = cfg.pixels.feature_dim if spec.pixels else spec.obs_dim
+    in_dim = obs_dim + (d if cfg.agent.algo == 'sspg' else 0)
     if cfg.agent.algo == 'flow_sac':  # the flow policy's network has its own width
         n = dataclasses.replace(n, hidden_dim=cfg.agent.flow_hidden_dim)
     stored = sorted(

@@ -15,6 +15,8 @@ class EnvSpec:
     obs_dim: int
     action_low: tuple[float, ...]
     action_high: tuple[float, ...]
+    obs_shape: tuple[int, ...] = ()
+    """() for a state vector; (3, H, W) for a camera frame (uint8), obs_dim = 3·H·W."""
 
     @property
     def action_dim(self) -> int:
@@ -33,6 +35,11 @@ class EnvSpec:
                 f'task {self.task}: obs_dim={self.obs_dim}, action_dim={self.action_dim} '
                 'must both be >= 1'
             )
+        if self.obs_shape and math.prod(self.obs_shape) != self.obs_dim:
+            raise ValueError(
+                f'task {self.task}: obs_shape {self.obs_shape} does not hold '
+                f'obs_dim={self.obs_dim}'
+            )
         if len(self.action_low) != len(self.action_high):
             raise ValueError(f'task {self.task}: action bounds have different lengths')
         for j, (lo, hi) in enumerate(zip(self.action_low, self.action_high)):
@@ -44,14 +51,22 @@ class EnvSpec:
                     'finite symmetric bounds [-c, c] (beliefs are c·tanh(u), spec §2.3)'
                 )
 
+    @property
+    def pixels(self) -> bool:
+        """Tell whether an observation is a camera frame."""
+        return bool(self.obs_shape)
+
     def to_dict(self) -> dict[str, Any]:
-        """JSON-safe form."""
-        return {
+        """JSON-safe form (``obs_shape`` only for frames, so state specs read as before)."""
+        d: dict[str, Any] = {
             'task': self.task,
             'obs_dim': self.obs_dim,
             'action_low': list(self.action_low),
             'action_high': list(self.action_high),
         }
+        if self.obs_shape:
+            d['obs_shape'] = list(self.obs_shape)
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> 'EnvSpec':
@@ -61,6 +76,7 @@ class EnvSpec:
             int(d['obs_dim']),
             tuple(float(x) for x in d['action_low']),
             tuple(float(x) for x in d['action_high']),
+            tuple(int(x) for x in d.get('obs_shape', ())),
         )
 
 

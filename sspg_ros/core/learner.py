@@ -35,7 +35,7 @@ from sspg_ros.core.checkpoint import (
 )
 from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.reasoning import StepsEstimator
-from sspg_ros.core.replay import Batch, ReplayBuffer
+from sspg_ros.core.replay import Batch, FrameReplay, ReplayBuffer
 import torch
 
 
@@ -89,7 +89,12 @@ class Learner:
         # them by default too.
         torch.set_flush_denormal(True)
         self.agent = Agent(cfg, spec, self.device, acting_copy)
-        self.replay = ReplayBuffer(cfg.train.replay_size, spec.obs_dim, spec.action_dim)
+        self.replay: ReplayBuffer | FrameReplay
+        if spec.pixels:  # each frame once, n-step transitions (spec §8)
+            self.replay = FrameReplay(cfg.train.replay_size, spec.obs_shape, spec.action_dim,
+                                      cfg.pixels.frame_stack, cfg.agent.n_step, cfg.agent.gamma)
+        else:
+            self.replay = ReplayBuffer(cfg.train.replay_size, spec.obs_dim, spec.action_dim)
         self.rng = np.random.default_rng(cfg.train.seed + 3)  # samples the batches
         t = cfg.train
         self.learning_starts = t.learning_starts if learning_starts is None else learning_starts
@@ -131,6 +136,9 @@ class Learner:
         from an actor in another process: N̂ takes it as the actor did (spec §5.2). None or 0: N̂
         is left alone (an in-process actor already counted it, or no exploration decision chose
         the action: warm-up, evaluation, a held safe action).
+
+        On a pixel task ``obs`` and ``next_obs`` are single camera frames [3, H, W] (uint8); the
+        replay stacks them (``FrameReplay``).
         """
         self.replay.add(obs, action, reward, next_obs, terminated, truncated)
         if reasoning_steps and self.cfg.reasoning.fixed_steps is None:
@@ -162,6 +170,8 @@ class Learner:
         agent, s = self.agent, self.schedule
         todo = s.budget if n is None else min(n, s.budget)
         metrics: dict = {}
+        if todo:
+            agent.anneal(s.transitions)  # an annealed H̄ follows the agent steps (spec §8)
         for _ in range(todo):
             metrics = agent.update(self.sample(), (agent.num_updates + 1) % self.delay == 0)
         s.budget -= todo

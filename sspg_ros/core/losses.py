@@ -59,6 +59,11 @@ def alpha_loss(log_alpha: Tensor, log_prob: Tensor, target_entropy: float) -> Te
     return -(log_alpha * (log_prob.detach() + target_entropy)).mean()
 
 
+def alpha_loss_dmc(log_alpha: Tensor, log_prob: Tensor, target_entropy: float) -> Tensor:
+    """J(α) = mean(α · sg(−log π̂ − H̄)), the DMC code's form; its log-α gradient has α (§8)."""
+    return (log_alpha.exp() * (-log_prob.detach() - target_entropy)).mean()
+
+
 @torch.no_grad()
 def polyak_update(target: Iterable[Tensor], online: Iterable[Tensor], polyak: float) -> None:
     """θ̄ ← polyak·θ̄ + (1 − polyak)·θ over matching tensors (spec §3.2)."""

@@ -19,6 +19,7 @@ import math
 from typing import Sequence
 
 from sspg_ros.config import Config, NetworkConfig
+from sspg_ros.core.pixels import PixelEncoder, Trunk
 import torch
 from torch import nn, Tensor
 import torch.nn.functional as F
@@ -52,16 +53,17 @@ class MLPEnsemble(nn.Module):
         members: int,
         cfg: NetworkConfig,
         generator: torch.Generator,
+        gains: tuple[float, float] = (SQRT2, 0.01 * SQRT2),
     ) -> None:
         super().__init__()
         self.members, self.arch, self.eps = members, cfg.arch, cfg.layer_norm_eps
-        h = cfg.hidden_dim
-        shapes: list[tuple[int, int, float]] = [(in_dim, h, SQRT2)]
+        h, (gain, out_gain) = cfg.hidden_dim, gains
+        shapes: list[tuple[int, int, float]] = [(in_dim, h, gain)]
         if cfg.arch == 'modern':
-            shapes += [(h, h, SQRT2), (h, h, SQRT2)] * cfg.num_blocks
+            shapes += [(h, h, gain), (h, h, gain)] * cfg.num_blocks
         else:
-            shapes += [(h, h, SQRT2)] * (cfg.num_blocks - 1)
-        shapes.append((h, out_dim, 0.01 * SQRT2))
+            shapes += [(h, h, gain)] * (cfg.num_blocks - 1)
+        shapes.append((h, out_dim, out_gain))
         self.weight = nn.ParameterList()
         self.bias = nn.ParameterList()
         for fan_in, fan_out, gain in shapes:
@@ -206,7 +208,8 @@ class BTPolicy(nn.Module):
 
     Input is concat(s, b) with b in env units (raw observation, no normalisation). With
     ``belief_input`` False the network sees s only: the SAC policy π(a|s) on the same plumbing
-    (spec §7).
+    (spec §7). With ``trunk_in`` (pixels, spec §8) s is first mapped from encoder features of that
+    width by the policy's own ``Trunk`` to ``obs_dim`` features; the frozen copy covers it too.
     """
 
     def __init__(
@@ -216,6 +219,7 @@ class BTPolicy(nn.Module):
         cfg: NetworkConfig,
         generator: torch.Generator,
         belief_input: bool = True,
+        trunk_in: int | None = None,
     ) -> None:
         super().__init__()
         self.obs_dim, self.action_dim = obs_dim, len(action_scale)
@@ -223,8 +227,14 @@ class BTPolicy(nn.Module):
         self.register_buffer('action_scale', torch.tensor(list(action_scale), dtype=torch.float32))
         # c = 1 in every dimension (most MuJoCo tasks): c·tanh(u) is tanh(u), one op fewer
         self.unit_scale = all(float(c) == 1.0 for c in action_scale)
+        self.trunk = None if trunk_in is None else Trunk(trunk_in, obs_dim, generator)
         in_dim = obs_dim + (self.action_dim if belief_input else 0)
-        self.body = MLPEnsemble(in_dim, 2 * self.action_dim, 1, cfg, generator)
+        gains = (1.0, 1.0) if cfg.init == 'dmc' else (SQRT2, 0.01 * SQRT2)
+        self.body = MLPEnsemble(in_dim, 2 * self.action_dim, 1, cfg, generator, gains)
+
+    def features(self, s: Tensor, detached: bool = False) -> Tensor:
+        """Return what the body sees of the state: s itself, or the trunk's features of it."""
+        return s if self.trunk is None else self.trunk(s, detached)
 
     def forward(self, x: Tensor, detached: bool = False) -> tuple[Tensor, Tensor]:
         """Map [..., in_dim] inputs (concat(s, b) or s) to pre-tanh mean and log-std [..., d]."""
@@ -247,7 +257,12 @@ def log_std_from_raw(raw: Tensor) -> Tensor:
 
 
 class CriticEnsemble(nn.Module):
-    """K critics Q_k(s, a) as one vectorised 'modern' MLP (spec §3.1); returns [..., K]."""
+    """
+    K critics Q_k(s, a) as one vectorised 'modern' MLP (spec §3.1); returns [..., K].
+
+    With ``trunk_in`` (pixels) one ``Trunk`` shared by every member maps encoder features of that
+    width to ``obs_dim`` features first (the DMC code's GPCritic, spec §8).
+    """
 
     def __init__(
         self,
@@ -256,13 +271,28 @@ class CriticEnsemble(nn.Module):
         members: int,
         cfg: NetworkConfig,
         generator: torch.Generator,
+        trunk_in: int | None = None,
     ) -> None:
         super().__init__()
         self.members = members
-        self.body = MLPEnsemble(obs_dim + action_dim, 1, members, cfg, generator)
+        self.trunk = None if trunk_in is None else Trunk(trunk_in, obs_dim, generator)
+        gains = (SQRT2, SQRT2) if cfg.init == 'dmc' else (SQRT2, 0.01 * SQRT2)
+        self.body = MLPEnsemble(obs_dim + action_dim, 1, members, cfg, generator, gains)
 
-    def forward(self, s: Tensor, a: Tensor, detached: bool = False) -> Tensor:
-        """Evaluate every member at (s, a); leading batch dims are flattened and restored."""
+    def features(self, s: Tensor, detached: bool = False) -> Tensor:
+        """Return what the members see of the state: s, or the shared trunk's features of it."""
+        return s if self.trunk is None else self.trunk(s, detached)
+
+    def forward(
+        self, s: Tensor, a: Tensor, detached: bool = False, encoded: bool = False
+    ) -> Tensor:
+        """
+        Evaluate every member at (s, a); leading batch dims are flattened and restored.
+
+        ``encoded``: s already holds ``features(s)`` (computed once for many actions).
+        """
+        if not encoded:
+            s = self.features(s, detached)
         x = torch.cat([s, a], dim=-1)
         lead = x.shape[:-1]
         q = self.body(x.reshape(-1, x.shape[-1]), detached)  # [K, B, 1] or [B, 1] when K = 1
@@ -372,11 +402,28 @@ class FlowPolicy(nn.Module):
 
 
 def make_policy(
-    cfg: Config, obs_dim: int, action_scale: Sequence[float], generator: torch.Generator
+    cfg: Config,
+    obs_dim: int,
+    action_scale: Sequence[float],
+    generator: torch.Generator,
+    trunk_in: int | None = None,
 ) -> nn.Module:
-    """Build the policy ``agent.algo`` asks for: BT-policy (sspg), π(a|s) (sac) or the flow."""
+    """
+    Build the policy ``agent.algo`` asks for: BT-policy (sspg), π(a|s) (sac) or the flow.
+
+    ``trunk_in``: the width of a pixel encoder's features; the policy then sees ``obs_dim`` =
+    ``pixels.feature_dim`` trunk features of them.
+    """
     a = cfg.agent
     if a.algo == 'flow_sac':
         return FlowPolicy(obs_dim, action_scale, cfg.network, generator, a.flow_transforms,
                           a.flow_hidden_dim)
-    return BTPolicy(obs_dim, action_scale, cfg.network, generator, belief_input=a.algo == 'sspg')
+    return BTPolicy(obs_dim, action_scale, cfg.network, generator, belief_input=a.algo == 'sspg',
+                    trunk_in=trunk_in)
+
+
+def make_encoder(cfg: Config, generator: torch.Generator) -> PixelEncoder | None:
+    """Build the pixel encoder ``train.observation`` asks for (spec §8); None for states."""
+    if cfg.train.observation != 'pixels':
+        return None
+    return PixelEncoder(3 * cfg.pixels.frame_stack, cfg.pixels, generator)

@@ -65,3 +65,46 @@ class Env(abc.ABC):
         if not np.isfinite(reward):
             raise EnvError(f'{self.spec.task} {where}: reward = {reward} (non-finite)')
         return obs, float(reward)
+
+
+class ActionRepeat(Env):
+    """
+    One agent step = ``repeat`` env steps of the same action, rewards summed (spec §8: 2).
+
+    Stops early when the episode ends; the wrapped env's time limit still counts its own steps.
+    """
+
+    def __init__(self, env: Env, repeat: int) -> None:
+        self.env, self.repeat = env, repeat
+        self.spec = env.spec
+        self.control_period = env.control_period * repeat
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Start an episode of the wrapped env."""
+        return self.env.reset(seed)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
+        """Apply ``action`` up to ``repeat`` times; return the last observation, summed reward."""
+        total = 0.0
+        for _ in range(self.repeat):
+            obs, reward, terminated, truncated = self.env.step(action)
+            total += reward
+            if terminated or truncated:
+                break
+        return obs, total, terminated, truncated
+
+    def rng_state(self) -> Any:
+        """Return the wrapped env's generator state."""
+        return self.env.rng_state()
+
+    def set_rng_state(self, state: Any) -> None:
+        """Restore the wrapped env's generator state."""
+        self.env.set_rng_state(state)
+
+    def render(self) -> np.ndarray:
+        """Return the wrapped env's frame."""
+        return self.env.render()
+
+    def close(self) -> None:
+        """Close the wrapped env."""
+        self.env.close()

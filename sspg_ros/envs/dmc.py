@@ -1,4 +1,10 @@
-"""dm_control suite tasks with state observations, flattened in the suite's key order."""
+"""
+dm_control suite tasks: state observations flattened in the suite's key order, or camera frames.
+
+With ``pixels`` the observation is the rendered RGB frame [3, size, size] (uint8) of the official
+DMC code's camera (spec §8: camera 2 for quadruped, 0 otherwise); frames are stacked by the agent's
+side (``core.pixels.FrameStack``), as a camera driver would publish them one at a time.
+"""
 
 from __future__ import annotations
 
@@ -6,14 +12,21 @@ import os
 from typing import Any
 
 import numpy as np
+from sspg_ros.config import PixelConfig
 from sspg_ros.core.contracts import EnvSpec
-from sspg_ros.envs.base import Env, UnknownTaskError
+from sspg_ros.envs.base import Env, EnvError, UnknownTaskError
 
 
 class DMCEnv(Env):
     """Task ``dmc:<domain>-<task>``: discount 0 at the end is a termination, else a truncation."""
 
-    def __init__(self, task: str, max_episode_steps: int = 1000, seed: int | None = None) -> None:
+    def __init__(
+        self,
+        task: str,
+        max_episode_steps: int = 1000,
+        seed: int | None = None,
+        pixels: PixelConfig | None = None,
+    ) -> None:
         # Headless by default: without MUJOCO_GL, dm_control tries GLFW and warns that there is no
         # display. Rendering (the demo's GIF) uses EGL.
         os.environ.setdefault('MUJOCO_GL', 'egl')
@@ -26,11 +39,17 @@ class DMCEnv(Env):
             raise UnknownTaskError(f'unknown dm_control task {task!r}; examples: {examples}')
         self.env = suite.load(domain, task_name.replace('-', '_'), task_kwargs={'random': seed})
         self.max_episode_steps = max_episode_steps
-        obs_dim = sum(int(np.prod(v.shape)) for v in self.env.observation_spec().values())
+        self.pixels = pixels
         a = self.env.action_spec()
-        self.spec = EnvSpec(
-            task, obs_dim, tuple(float(x) for x in a.minimum), tuple(float(x) for x in a.maximum)
-        )
+        bounds = tuple(float(x) for x in a.minimum), tuple(float(x) for x in a.maximum)
+        if pixels is None:
+            obs_dim = sum(int(np.prod(v.shape)) for v in self.env.observation_spec().values())
+            self.spec = EnvSpec(task, obs_dim, *bounds)
+        else:
+            shape = (3, pixels.size, pixels.size)
+            self.spec = EnvSpec(task, int(np.prod(shape)), *bounds, obs_shape=shape)
+            default_camera = 2 if domain == 'quadruped' else 0
+            self.camera = pixels.camera if pixels.camera >= 0 else default_camera
         self.spec.validate()
         self.control_period = float(self.env.control_timestep())
         self._t = 0
@@ -40,18 +59,31 @@ class DMCEnv(Env):
             [np.asarray(v, dtype=np.float64).reshape(-1) for v in ts.observation.values()]
         )
 
+    def frame(self) -> np.ndarray:
+        """Render the observation camera: [3, size, size] uint8."""
+        size = self.spec.obs_shape[1]
+        img = self.env.physics.render(height=size, width=size, camera_id=self.camera)
+        return np.ascontiguousarray(img.transpose(2, 0, 1))
+
+    def _observe(self, ts: Any, reward: float, where: str) -> tuple[np.ndarray, float]:
+        if self.pixels is None:
+            return self.checked(self._flat(ts), reward, where)
+        if not np.isfinite(reward):
+            raise EnvError(f'{self.spec.task} {where}: reward = {reward} (non-finite)')
+        return self.frame(), reward
+
     def reset(self, seed: int | None = None) -> np.ndarray:
         """Start an episode; a seed re-seeds the task's RandomState."""
         if seed is not None:
             self.env.task.random.seed(seed)
         self._t = 0
-        return self.checked(self._flat(self.env.reset()), 0.0, 'reset')[0]
+        return self._observe(self.env.reset(), 0.0, 'reset')[0]
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
         """Step once; dm_control's own time limit (or ours) is a truncation."""
         ts = self.env.step(np.asarray(action, dtype=np.float64))
         self._t += 1
-        obs, reward = self.checked(self._flat(ts), float(ts.reward or 0.0), f'step {self._t}')
+        obs, reward = self._observe(ts, float(ts.reward or 0.0), f'step {self._t}')
         terminated = bool(ts.last() and ts.discount == 0.0)
         truncated = bool((ts.last() and not terminated) or self._t >= self.max_episode_steps)
         return obs, reward, terminated, truncated
