@@ -350,12 +350,13 @@ def validate(cfg: Config) -> None:
             f'agent.target_entropy={a.target_entropy} with agent.target_entropy_anneal='
             f'{a.target_entropy_anneal}: choose a fixed or an annealed target entropy',
         ),
+        (p.size >= 16, f'pixels.size={p.size} must be >= 16'),
         (
-            p.size >= 16 and p.frame_stack >= 1 and p.conv_layers >= 1 and p.conv_filters >= 1
+            p.frame_stack >= 1 and p.conv_layers >= 1 and p.conv_filters >= 1
             and p.feature_dim >= 1 and p.aug_pad >= 0,
-            f'pixels: size={p.size} (>= 16), frame_stack={p.frame_stack}, conv_layers='
-            f'{p.conv_layers}, conv_filters={p.conv_filters}, feature_dim={p.feature_dim} '
-            f'(>= 1), aug_pad={p.aug_pad} (>= 0)',
+            f'pixels.frame_stack={p.frame_stack}, pixels.conv_layers={p.conv_layers}, '
+            f'pixels.conv_filters={p.conv_filters}, pixels.feature_dim={p.feature_dim} must be '
+            f'>= 1 and pixels.aug_pad={p.aug_pad} >= 0',
         ),
         (
             p.size - 2 * p.conv_layers >= 4,

@@ -192,8 +192,11 @@ class Trainer:
                     st.next_checkpoint = st.env_steps + t.checkpoint_every
                     st.wall_s = wall0 + time.perf_counter() - start
                     self.save()
-                self.obs = self.env.reset()
-                self.seen = self.see(self.obs, True)
+                if st.env_steps < t.total_steps and not stop:
+                    # a run that ends here is saved before the reset, so that a resume which
+                    # extends it resets the env exactly where this run would have
+                    self.obs = self.env.reset()
+                    self.seen = self.see(self.obs, True)
             if not math.isfinite(reward):
                 raise RuntimeError(f'non-finite reward {reward} at env step {st.env_steps}')
         st.wall_s = wall0 + time.perf_counter() - start

@@ -212,24 +212,27 @@ class FrameReplay:
             torch.from_numpy(self.truncated[last]),
         )
 
+    _STATE = ('frames', 'pos_in_episode', 'action', 'reward', 'terminated', 'truncated', 'valid')
+
     def state_tensors(self) -> dict[str, Tensor]:
-        """Return the whole ring and its pointers (for a checkpoint)."""
-        t = {f'replay.{k}': torch.from_numpy(np.ascontiguousarray(getattr(self, k)))
-             for k in ('frames', 'pos_in_episode', 'action', 'reward', 'terminated', 'truncated',
-                       'valid')}
+        """Return the written part of the ring and its pointers (for a checkpoint)."""
+        n = min(self.written, self.capacity)
+        t = {f'replay.{k}': torch.from_numpy(np.ascontiguousarray(getattr(self, k)[:n]))
+             for k in self._STATE}
         t['replay.counters'] = torch.tensor([self.head, self.written, int(self.ended),
                                              self.transitions], dtype=torch.int64)
         return t
 
     def load_tensors(self, tensors: dict[str, Tensor]) -> None:
         """Restore ``state_tensors`` output; the capacity and frame shape must be this buffer's."""
-        for k in ('frames', 'pos_in_episode', 'action', 'reward', 'terminated', 'truncated',
-                  'valid'):
-            v, t = getattr(self, k), tensors[f'replay.{k}'].numpy()
-            if t.shape != v.shape:
-                raise ValueError(f'replay field {k}: checkpoint shape {t.shape} != buffer '
-                                 f'{v.shape} (train.replay_size and pixels settings must match)')
-            v[...] = t
         head, written, ended, transitions = (int(x) for x in tensors['replay.counters'])
-        self.head, self.written, self.ended, self.transitions = head, written, bool(ended), \
-            transitions
+        n = min(written, self.capacity)
+        for k in self._STATE:
+            v, t = getattr(self, k), tensors[f'replay.{k}'].numpy()
+            if t.shape != (n, *v.shape[1:]):
+                raise ValueError(f'replay field {k}: checkpoint shape {t.shape} does not fit the '
+                                 f'buffer {v.shape} (train.replay_size and pixels settings must '
+                                 'match)')
+            v[:n] = t
+        self.head, self.written, self.ended = head, written, bool(ended)
+        self.transitions = transitions

@@ -30,6 +30,9 @@ class DMCEnv(Env):
         # Headless by default: without MUJOCO_GL, dm_control tries GLFW and warns that there is no
         # display. Rendering (the demo's GIF) uses EGL.
         os.environ.setdefault('MUJOCO_GL', 'egl')
+        if pixels is not None and os.environ['MUJOCO_GL'] == 'disable':
+            raise EnvError(f'{task} with pixel observations renders frames, but MUJOCO_GL='
+                           "'disable'; set MUJOCO_GL=egl (headless) or glfw")
         from dm_control import suite
 
         name = task[4:]
