@@ -258,15 +258,18 @@ def _dot_frame(x: float) -> np.ndarray:
     return img
 
 
-def test_sspg_learns_a_pixel_bandit_that_needs_the_picture():
+def test_sspg_learns_a_pixel_bandit_through_its_encoder():
     # Each one-step episode shows a square at x; the reward is −|a − x|. Only the image tells x,
-    # so the actions can track x only if the encoder and trunks pass the picture through.
+    # so the actions can track x only if the encoder and trunks pass the picture through. Random
+    # convolutions alone would carry x as well, so the check that the encoder *learned* is that
+    # the critics' fit relies on it: with the encoder's initial weights put back, their error on
+    # fresh samples must grow (it stays the same where the encoder's gradient is broken).
     cfg = _cfg(agent={'n_step': 1, 'batch_size': 32, 'gamma': 0.99},
                pixels={'frame_stack': 1, 'aug_pad': 0},
                reasoning={'eval_action': 'mean'},
                train={'learning_starts': 50, 'updates_per_step': 1})
-    spec = SPEC
-    learner = Learner(cfg, spec)
+    learner = Learner(cfg, SPEC)
+    initial = {k: v.clone() for k, v in learner.agent.encoder.state_dict().items()}
     rng = np.random.default_rng(0)
     for step in range(1500):
         x = rng.uniform(-1, 1)
@@ -281,6 +284,19 @@ def test_sspg_learns_a_pixel_bandit_that_needs_the_picture():
     acts = np.array([learner.actor.act(_dot_frame(x), 'eval')[0][0] for x in xs])
     assert np.corrcoef(xs, acts)[0, 1] > 0.9, acts
     assert np.abs(acts - xs).mean() < 0.3, acts
+    xs, acts = rng.uniform(-1, 1, 256), rng.uniform(-1, 1, 256)
+    obs = torch.from_numpy(np.stack([_dot_frame(x) for x in xs]))
+    reward = torch.from_numpy(-np.abs(acts - xs)).float()
+    action = torch.from_numpy(acts).float()[:, None]
+
+    def critic_error() -> float:
+        with torch.no_grad():
+            q = learner.agent.critic(learner.agent.encoder(obs), action)
+        return float((q - reward[:, None]).square().mean())
+
+    learned = critic_error()
+    learner.agent.encoder.load_state_dict(initial)
+    assert critic_error() > 1.2 * learned
 
 
 def test_pixel_training_cli_renders_learns_and_resumes_exactly(tmp_path):
