@@ -159,3 +159,99 @@ def default_checkpoint() -> Path:
         / 'checkpoints'
         / DEFAULT_CHECKPOINT
     )
+
+
+# ----- pixel observations (spec §8) over ROS: sensor_msgs/Image frames, stacked by the node -----
+
+def image_frame(
+    encoding: str, height: int, width: int, step: int, data: bytes | Sequence[int],
+    size: tuple[int, int],
+) -> np.ndarray:
+    """
+    Turn an Image message's fields into a frame [3, H, W] uint8, or raise ObservationError.
+
+    The policy reads ``rgb8`` at the size it was trained on (``pixels.size``); any other
+    encoding, size or row step is refused by name, never resized or converted silently.
+    """
+    if encoding != 'rgb8':
+        raise ObservationError('encoding',
+                               f'image encoding is {encoding!r}, the policy reads rgb8')
+    if (height, width) != size:
+        raise ObservationError('size', f'image is {height}x{width}, the policy was trained on '
+                               f'{size[0]}x{size[1]} (sim_bridge render_size)')
+    if step != 3 * width:
+        raise ObservationError('step', f'image row step is {step} bytes, expected {3 * width} '
+                               '(rgb8, no padding)')
+    try:
+        buf = np.frombuffer(data, np.uint8)  # array.array and bytes: no copy
+    except TypeError:
+        buf = np.asarray(data, np.uint8)
+    if buf.size != height * step:
+        raise ObservationError('length', f'image data has {buf.size} bytes, expected '
+                               f'{height * step}')
+    return np.ascontiguousarray(buf.reshape(height, width, 3).transpose(2, 0, 1))
+
+
+def stamp_ns(sec: int, nanosec: int) -> int:
+    """One integer key for a header stamp."""
+    return int(sec) * 1_000_000_000 + int(nanosec)
+
+
+class PixelObservations:
+    """
+    Pairs ``observation`` records with their ``image`` frames and keeps the frame stack.
+
+    In pixel mode sim_bridge publishes each observation twice: the frame as a sensor_msgs/Image
+    (for the policy and for image tools) and, on ``observation``, a record labelled with the
+    step's tag whose data is the image's stamp (sec, nanosec). Whichever arrives second completes
+    the pair. An episode's first step (tag step 0) restarts the stack with its frame repeated, as
+    ``core.pixels.FrameStack`` does in training; a repeated tag (a resent observation) acts on
+    the same stack again instead of pushing its frame twice.
+    """
+
+    def __init__(self, frame_stack: int, keep: int = 32) -> None:
+        from sspg_ros.core.pixels import FrameStack
+
+        self.stack = FrameStack(frame_stack)
+        self.keep = keep
+        self.frames: dict[int, np.ndarray] = {}
+        self.pending: dict[int, str] = {}  # stamp -> observation label, waiting for the image
+        self.last: tuple[str, np.ndarray] | None = None  # the last label acted on and its stack
+
+    def add_image(self, stamp: int, frame: np.ndarray) -> list[tuple[str, np.ndarray]]:
+        """Keep a frame; return the observations it completes (label, stacked frames)."""
+        self.frames[stamp] = frame
+        while len(self.frames) > self.keep:
+            self.frames.pop(next(iter(self.frames)))
+        label = self.pending.pop(stamp, None)
+        return [] if label is None else [self._stacked(label, frame)]
+
+    def add_observation(self, label: str, data: Sequence[float]) -> tuple[str, np.ndarray] | None:
+        """Take an observation record; return (label, stacked frames) once its image is here."""
+        if len(data) != 2 or not all(math.isfinite(v) and v >= 0 for v in data):
+            raise ObservationError('length', f'pixel observation record holds {list(data)[:4]}, '
+                                   'expected the image stamp [sec, nanosec]')
+        stamp = stamp_ns(int(data[0]), int(data[1]))
+        frame = self.frames.get(stamp)
+        if frame is None:
+            self.pending[stamp] = label
+            while len(self.pending) > self.keep:
+                self.pending.pop(next(iter(self.pending)))
+            return None
+        return self._stacked(label, frame)
+
+    def _stacked(self, label: str, frame: np.ndarray) -> tuple[str, np.ndarray]:
+        from sspg_ros.data.transition import parse_tag
+
+        if self.last is not None and self.last[0] == label:
+            return self.last
+        tag = parse_tag(label)
+        first = tag is not None and tag[1] == 0  # no tag: one continuous stream
+        obs = self.stack.reset(frame) if first else self.stack.push(frame)
+        self.last = (label, obs)
+        return self.last
+
+    def reset(self) -> None:
+        """Forget the stack (the next frame starts a new one)."""
+        self.stack.frames.clear()
+        self.last = None

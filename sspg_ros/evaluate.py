@@ -8,7 +8,9 @@ reasoning budget (adaptive and max_steps 1, 4, 8, as in the paper's Table 8): th
 reasoning steps; and, when the checkpoint holds its critics (a trainer's ``checkpoint/``, not a
 policy export), the critic ensemble's mean Q(s, a_logged) against the observed discounted return
 G_t = r_t + γ (1 − terminated_t) G_{t+1}, computed within each logged episode. G is cut at the
-end of a time-limited or partially logged episode, so it is biased low near such ends.
+end of a time-limited or partially logged episode, so it is biased low near such ends. A pixel
+task's bag (images recorded with the transitions) is replayed through the frame stack the policy
+keeps when acting.
 Writes ``DIR/report.md`` with PNG plots beside it.
 """
 
@@ -23,6 +25,7 @@ import sys
 import numpy as np
 from sspg_ros.core.checkpoint import load_actor, read_meta
 from sspg_ros.core.learner import Learner
+from sspg_ros.core.pixels import FrameStack
 from sspg_ros.data.bag.reader import BagError, read_transitions
 from sspg_ros.data.bag_feed import spec_from_environment
 from sspg_ros.data.transition import Transition
@@ -63,15 +66,30 @@ def discounted_returns(ep: Episode, gamma: float) -> np.ndarray:
     return out
 
 
+def seen(ep: Episode, frame_stack: int | None) -> list[np.ndarray]:
+    """
+    Return what the policy sees at each logged step: the observation, or a pixel task's stack.
+
+    Pixels: the stack restarts at the episode's first logged step with that frame repeated, as
+    when acting (``core.pixels.FrameStack``).
+    """
+    if frame_stack is None:
+        return [t.observation for t in ep.steps]
+    stack = FrameStack(frame_stack)
+    return [stack.reset(t.observation) if i == 0 else stack.push(t.observation)
+            for i, t in enumerate(ep.steps)]
+
+
 def replay_budget(checkpoint: Path, eps: list[Episode], max_steps: int | None, spec):
     """Act on every logged observation under one budget; return (steps, actions) per episode."""
     actor, _ = load_actor(checkpoint, expect=spec)
     kw = {} if max_steps is None else {'max_steps': max_steps}  # the cap wins over min_steps
+    k = actor.cfg.pixels.frame_stack if actor.encoder is not None else None
     steps, actions = [], []
     for ep in eps:
         s, a = [], []
-        for t in ep.steps:
-            act, info = actor.act(t.observation, 'eval', **kw)
+        for obs in seen(ep, k):
+            act, info = actor.act(obs, 'eval', **kw)
             s.append(info.steps)
             a.append(act)
         steps.append(np.array(s))
@@ -83,12 +101,15 @@ def critic_values(checkpoint: Path, eps: list[Episode]) -> list[np.ndarray] | No
     """Return the critic ensemble's mean Q(s, a_logged) per step, or None without critics."""
     if 'learner.safetensors' not in read_meta(checkpoint)['files']:
         return None
-    critic = Learner.resume(checkpoint, device='cpu', replay=False)[0].agent.critic
+    agent = Learner.resume(checkpoint, device='cpu', replay=False)[0].agent
+    critic, encoder = agent.critic, agent.encoder
     critic.body.ensure_projected()
+    k = agent.cfg.pixels.frame_stack if encoder is not None else None
     out = []
     with torch.no_grad():
         for ep in eps:
-            s = torch.as_tensor(np.stack([t.observation for t in ep.steps]), dtype=torch.float32)
+            s = torch.as_tensor(np.stack(seen(ep, k)))
+            s = s.float() if encoder is None else encoder(s)
             a = torch.as_tensor(np.stack([t.action for t in ep.steps]), dtype=torch.float32)
             out.append(critic(s, a).mean(-1).numpy())
     return out

@@ -99,6 +99,7 @@ class Process:
         domain: int,
         log_dir: Path,
         extra: list[str] | None = None,
+        env: dict[str, str] | None = None,
     ) -> None:
         path = prefix / 'lib' / 'sspg_ros' / exe
         args = [str(path), '--ros-args']
@@ -108,7 +109,7 @@ class Process:
         self.log = log_dir / f'{exe}_{domain}.log'
         self.proc = subprocess.Popen(
             args,
-            env=ros_env(prefix, domain),
+            env=dict(ros_env(prefix, domain), **(env or {})),
             stdout=open(self.log, 'w'),
             stderr=subprocess.STDOUT,
             cwd=log_dir,

@@ -13,7 +13,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from sspg_ros.config import Config
+from sspg_ros.config import Config, ConfigError
 from sspg_ros.core import losses
 from sspg_ros.core.actor import Actor
 from sspg_ros.core.contracts import EnvSpec
@@ -90,6 +90,18 @@ def rollout(
     return Chain(*(torch.stack(x, dim=1) for x in (beliefs, us, mus, stds)))
 
 
+def check_observation_kind(cfg: Config, spec: EnvSpec) -> None:
+    """Refuse a config whose observations are not the task's (state vs. frames of its size)."""
+    if spec.pixels != (cfg.train.observation == 'pixels'):
+        raise ConfigError(
+            f'train.observation={cfg.train.observation!r}, but task {spec.task} gives '
+            + (f'camera frames {list(spec.obs_shape)}' if spec.pixels else 'state vectors'))
+    size = cfg.pixels.size
+    if spec.pixels and spec.obs_shape != (3, size, size):
+        raise ConfigError(f'pixels.size={size}, but task {spec.task} gives frames '
+                          f'{list(spec.obs_shape)}')
+
+
 def _adam(
     params: list[Tensor], lr: float, betas: tuple[float, float], eps: float
 ) -> torch.optim.Adam:
@@ -113,6 +125,7 @@ class Agent:
         actor step; None (default): exactly when ``device`` is not the CPU.
         """
         spec.validate()
+        check_observation_kind(cfg, spec)
         self.cfg, self.spec = cfg, spec
         self.device = dev = torch.device(device)
         a, seed = cfg.agent, cfg.train.seed

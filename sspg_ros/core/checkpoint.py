@@ -34,7 +34,7 @@ from safetensors.torch import load as st_load, save_file
 from sspg_ros.config import Config, config_from_dict, ConfigError
 from sspg_ros.core.actor import Actor
 from sspg_ros.core.contracts import EnvSpec
-from sspg_ros.core.networks import make_encoder, make_policy
+from sspg_ros.core.networks import CriticEnsemble, make_encoder, make_policy
 from sspg_ros.core.pixels import conv_output_size
 from sspg_ros.errors import SspgError
 import torch
@@ -261,10 +261,43 @@ def load_actor(
     if encoder is not None:
         obs_dim, trunk_in = cfg.pixels.feature_dim, encoder.repr_dim
     policy = make_policy(cfg, obs_dim, spec.action_scale, gen, trunk_in)
+    critic = _critic_for_read_out(path, meta, cfg, spec, obs_dim, trunk_in)
     actor = Actor(cfg, spec, policy, torch.Generator().manual_seed(cfg.train.seed + 1), gen,
-                  encoder=encoder)
+                  critic, encoder)
     restore_actor(actor, path, meta, tensors)
     return actor, meta
+
+
+def _critic_for_read_out(
+    path: Path, meta: dict[str, Any], cfg: Config, spec: EnvSpec, obs_dim: int,
+    trunk_in: int | None,
+) -> CriticEnsemble | None:
+    """
+    Load the critics the 'argmax_q' read-out needs (DMC code, spec §8) from the learner file.
+
+    None for any other read-out. A policy export without learner.safetensors cannot serve it.
+    """
+    if cfg.reasoning.eval_action != 'argmax_q':
+        return None
+    if 'learner.safetensors' not in meta['files']:
+        raise CheckpointError(
+            f'{path / "meta.json"}: field "config.reasoning.eval_action" is argmax_q, which '
+            'reads the critics, but this checkpoint has no learner.safetensors (a policy '
+            "export); use the trainer's checkpoint or another eval_action")
+    tensors = read_tensors(path, 'learner.safetensors', meta)
+    first = tensors.get('critic.body.weight.0')
+    if first is None or first.shape[0] != cfg.agent.num_critics:  # checked before building
+        raise CheckpointError(
+            f'{path / "meta.json"}: field "config.agent.num_critics" is '
+            f'{cfg.agent.num_critics}; learner.safetensors holds '
+            f'{None if first is None else first.shape[0]} critics')
+    critic = CriticEnsemble(obs_dim, spec.action_dim, cfg.agent.num_critics, cfg.network,
+                            torch.Generator().manual_seed(0), trunk_in)
+    stored = {k[7:]: v for k, v in tensors.items() if k.startswith('critic.')}
+    check_keys(path / 'learner.safetensors', stored, critic.state_dict())
+    critic.load_state_dict(stored)
+    critic.requires_grad_(False)
+    return critic
 
 
 def _check_network_size(

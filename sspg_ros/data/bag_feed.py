@@ -25,7 +25,7 @@ from sspg_ros.data.transition import Transition
 
 SUMMARY_COUNTS = (
     'transitions', 'missing', 'repeated', 'undecodable', 'non_finite', 'wrong_size',
-    'corrupt_chunks', 'restarts',
+    'missing_frames', 'corrupt_chunks', 'restarts',
 )
 
 
@@ -37,6 +37,15 @@ def spec_from_environment(env: dict[str, Any], where: str) -> EnvSpec:
     except (KeyError, TypeError, ValueError) as e:
         raise BagError(f'{where}: environment record is unusable ({e})') from None
     return spec
+
+
+def _fits(t: Transition, spec: EnvSpec) -> bool:
+    """Tell whether a record's observation and action have the task's sizes."""
+    if len(t.action) != spec.action_dim:
+        return False
+    if spec.pixels:
+        return t.observation.shape == spec.obs_shape == t.next_observation.shape
+    return len(t.observation) == spec.obs_dim
 
 
 class BagFeed:
@@ -60,6 +69,9 @@ class BagFeed:
         # per bag directory, the last record read: a split file continues its predecessor's
         # episode, so gaps and repeats are judged across files (rosbag2 splits mid-episode)
         self.last: dict[str, list[tuple[int, int, bool]]] = {}
+        # pixel bags, per bag directory: the newest frames of the file read last (a split file's
+        # first record can name a frame recorded just before the split); not kept across restarts
+        self.frames: dict[str, dict[int, Any]] = {}
         self.summary = ReadSummary()
         self.out.mkdir(parents=True, exist_ok=True)
         if (self.ckpt / 'meta.json').exists():
@@ -96,10 +108,12 @@ class BagFeed:
         spec = self._spec_for(bag, fallback)
         read = ReadSummary()
         rows = []
-        last = self.last.setdefault(str(Path(path).resolve().parent), [])
+        directory = str(Path(path).resolve().parent)
+        last = self.last.setdefault(directory, [])
         cursor = list(last)  # moved on only once the whole file is read
-        for t in iter_file(bag, read, cursor):
-            if len(t.observation) != spec.obs_dim or len(t.action) != spec.action_dim:
+        frames = dict(self.frames.get(directory, {}))
+        for t in iter_file(bag, read, cursor, frames):
+            if not _fits(t, spec):
                 read.wrong_size += 1
                 continue
             rows.append(t)
@@ -113,6 +127,8 @@ class BagFeed:
             )
         self._merge(read)
         last[:] = cursor
+        if frames:
+            self.frames[directory] = {k: frames[k] for k in sorted(frames)[-64:]}
         self.ingested[key] = len(rows)
         return len(rows)
 
@@ -123,6 +139,12 @@ class BagFeed:
         Raises BagError naming ``where`` for a record of another task or other sizes.
         """
         self._check_task(spec, where)
+        if spec.pixels:
+            raise BagError(
+                f'{where}: {spec.task} has pixel observations, whose records name their frames '
+                "on 'image'; live mode learns state tasks: learn this one from its bags (record "
+                "'image' with the transitions)"
+            )
         if len(t.observation) != spec.obs_dim or len(t.action) != spec.action_dim:
             raise BagError(
                 f'{where}: record with observation size {len(t.observation)} and action size '

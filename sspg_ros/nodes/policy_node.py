@@ -7,6 +7,10 @@ ticks and episodes (spec §4.1); ``~/reset`` re-draws it. The reasoning budget (
 effect on the next action and an invalid value is refused with a reason. A new checkpoint (the
 ``checkpoint`` parameter, ``~/reload``, or an announcement on ``checkpoint``) is loaded and
 validated off the control path, then swapped in between ticks.
+
+A pixel checkpoint (``train.observation: pixels``) reads camera frames from ``image``
+(sensor_msgs/Image, rgb8, the size it was trained on) and pairs each with the ``observation``
+record that names its stamp, keeping the frame stack (``sspg_ros.deploy.PixelObservations``).
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from sensor_msgs.msg import Image
 from sspg_ros.core.actor import Actor
 from sspg_ros.core.checkpoint import CheckpointError, load_actor
 from sspg_ros.core.contracts import ActInfo
@@ -31,7 +36,10 @@ from sspg_ros.deploy import (
     check_observation,
     DecisionStats,
     default_checkpoint,
+    image_frame,
     ObservationError,
+    PixelObservations,
+    stamp_ns,
 )
 from sspg_ros.ros.common import (
     array_msg,
@@ -43,6 +51,7 @@ from sspg_ros.ros.common import (
     first_label,
     labelled_msg,
     LATCHED_QOS,
+    qos_profile,
     quiet_publisher as quiet,
     run_node,
     STATS_QOS,
@@ -130,6 +139,7 @@ class PolicyNode(Node):
         self.actor: Actor | None = None
         self.meta: dict = {}
         self.memory_generation = 0
+        self.pixels: PixelObservations | None = None  # a pixel policy's frame pairing and stack
         self.last_tag: tuple[int, int] | None = None
         self.lock = threading.Lock()
         self.load_requests = self.loaded_request = 0  # the newest load request wins
@@ -153,6 +163,10 @@ class PolicyNode(Node):
             spin_s=float(spin_ms) * 1e-3,
             qos_overriding_options=qos,
         )
+        # pixel checkpoints: frames arrive on 'image' (a subscription that stays, whatever is
+        # loaded later; a state policy ignores it)
+        self.create_subscription(Image, 'image', self.on_image, qos_profile(5),
+                                 callback_group=MutuallyExclusiveCallbackGroup())
         self.create_subscription(
             String, 'checkpoint', self.on_announcement, LATCHED_QOS, callback_group=admin
         )
@@ -205,6 +219,9 @@ class PolicyNode(Node):
             else:  # the first policy, or a network of another shape: memories drawn anew
                 self.actor = actor
                 self.memory_generation += 1
+                self.pixels = None
+                if actor.encoder is not None:
+                    self.pixels = PixelObservations(actor.cfg.pixels.frame_stack)
             self.meta, self.path = meta, path
         spec = actor.spec
         info = {
@@ -246,6 +263,8 @@ class PolicyNode(Node):
                 response.success, response.message = False, 'no policy loaded'
                 return response
             self.actor.reset_memory()
+            if self.pixels is not None:
+                self.pixels.reset()
             self.memory_generation += 1
         response.success, response.message = (
             True,
@@ -284,22 +303,54 @@ class PolicyNode(Node):
 
     # ----- the control path -----
 
+    def on_image(self, msg: Image) -> None:
+        """Pixel policy: keep the frame; act on the observation it completes, if one waits."""
+        t0 = time.perf_counter()
+        with self.lock:
+            actor, joined = self.actor, self.pixels
+            if actor is None or joined is None:
+                return
+            try:
+                frame = image_frame(msg.encoding, msg.height, msg.width, msg.step, msg.data,
+                                    actor.spec.obs_shape[1:])
+            except ObservationError as e:
+                self.stats.rejected += 1
+                self.warn(e.kind, f"topic 'image': {e}; not acting on it")
+                return
+            ready = joined.add_image(stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec),
+                                     frame)
+        for label, obs in ready:
+            self.decide(label, obs, t0)
+
     def on_observation(self, msg: Float64MultiArray) -> None:
         """Validate, reason, publish the action (echoing the observation's tag) and stats."""
         t0 = time.perf_counter()
         with self.lock:
-            actor, budget, generation = self.actor, self.budget, self.memory_generation
+            actor = self.actor
             if actor is None:
                 self.stats.rejected += 1
                 self.warn('no-policy', 'observation received but no policy is loaded', 'error')
                 return
             try:
-                obs = check_observation(msg.data, actor.spec.obs_dim)
+                if self.pixels is not None:  # the record names its image's stamp
+                    ready = self.pixels.add_observation(first_label(msg), msg.data)
+                    if ready is None:
+                        return  # its image has not arrived yet: on_image acts
+                    label, obs = ready
+                else:
+                    label, obs = first_label(msg), check_observation(msg.data, actor.spec.obs_dim)
             except ObservationError as e:
                 self.stats.rejected += 1
                 self.warn(e.kind, f"topic 'observation': {e}; not acting on it")
                 return
-            label = first_label(msg)
+        self.decide(label, obs, t0)
+
+    def decide(self, label: str, obs: np.ndarray, t0: float) -> None:
+        """Reason on one observation (a state vector or a frame stack) and publish the action."""
+        with self.lock:
+            actor, budget, generation = self.actor, self.budget, self.memory_generation
+            if actor is None:
+                return
             tag = transition.parse_tag(label)
             if tag is not None and self.last_tag is not None and tag <= self.last_tag:
                 self.stats.stale += 1
@@ -325,8 +376,8 @@ class PolicyNode(Node):
             self.stats.non_finite += 1
             self.warn(
                 'action',
-                f"topic 'observation': {obs.tolist()[:8]} drove the beliefs non-finite; no "
-                'action published, the memory kept',
+                f"topic 'observation': {obs.ravel().tolist()[:8]} drove the beliefs "
+                'non-finite; no action published, the memory kept',
                 'error',
             )
             return

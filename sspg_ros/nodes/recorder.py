@@ -36,7 +36,8 @@ from sspg_ros.ros.common import (
 
 # The transition record already holds (s, a, r, s', terminated, truncated): recording the
 # observation and action topics too would triple the messages per step (add them to ``topics``
-# to replay them to a live policy_node with the player).
+# to replay them to a live policy_node with the player). A pixel task's records name their frames
+# by stamp: record 'image' with them (docs/nodes.md).
 DEFAULT_TOPICS = ['transition', 'environment', 'episode_return', 'episode_length']
 
 # sspg_ros's own topic contract (docs/nodes.md): these are subscribed at once, before their
@@ -51,6 +52,7 @@ KNOWN = {
     'truncated': ('std_msgs/msg/Bool', False),
     'episode_return': ('std_msgs/msg/Float64', False),
     'episode_length': ('std_msgs/msg/Int32', False),
+    'image': ('sensor_msgs/msg/Image', False),  # a pixel task's frames: add it to ``topics``
 }
 
 

@@ -10,6 +10,7 @@ latest action, as hardware would. Topics, parameters and QoS are listed in docs/
 from __future__ import annotations
 
 from collections import deque
+import dataclasses
 import functools
 import json
 import threading
@@ -26,6 +27,8 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Image
+from sspg_ros.config import Config
 from sspg_ros.data import transition
 from sspg_ros.data.pacing import parse_progress, UnpaidWindow
 from sspg_ros.envs import make_env
@@ -96,7 +99,8 @@ class SimBridge(Node):
         self.wait_for_subscribers = p(
             'wait_for_subscribers', 0,
             "lockstep: before the first step, also wait until 'transition' has this many "
-            'matched subscribers (a recorder: 1), so no record is lost',
+            "matched subscribers (a recorder: 1), so no record is lost; pixels: and 'image' one "
+            'more (the policy)',
             read_only=True, int_range=(0, 1000),
         )
         spin_ms = p('spin_ms', 0.0, spin_ms_descriptor_text('action'), read_only=True,
@@ -123,7 +127,28 @@ class SimBridge(Node):
             'stop waiting for a learner that has not reported for this long (logged)',
             float_range=LIVE_PARAMS['pacing_timeout_s'][2],
         )
-        self.sim = EnvStepper(make_env(env_id, limit), seed)
+        observation = p(
+            'observation', 'state',
+            "'state': the task's state vector on 'observation'; 'pixels' (dm_control tasks): "
+            "each observation is a camera frame on 'image' (sensor_msgs/Image, rgb8), and "
+            "'observation' carries its stamp",
+            read_only=True, choices=('state', 'pixels'),
+        )
+        render_size = p('render_size', 84, "pixels: the frame's height and width",
+                        read_only=True, int_range=(16, 1024))
+        camera = p('camera', -1, 'pixels: dm_control camera id (-1: 2 for quadruped, else 0)',
+                   read_only=True, int_range=(-1, 64))
+        self.camera_frame = p('camera_frame', 'camera', "pixels: the images' header.frame_id",
+                              read_only=True)
+        repeat = p('action_repeat', 1,
+                   'apply each action this many simulator steps, summing the rewards (a pixel '
+                   'policy from config/paper_dmc_pixels.yaml was trained with 2)',
+                   read_only=True, int_range=(1, 100))
+        self.pixels = observation == 'pixels'
+        env_cfg = Config().replace('train', env=env_id, observation=observation,
+                                   action_repeat=repeat)
+        env_cfg = env_cfg.replace('pixels', size=render_size, camera=camera)
+        self.sim = EnvStepper(make_env(env_id, limit, env_cfg), seed)
         spec = self.sim.env.spec
         self.period = self.sim.env.control_period or 0.01
         self.tick_period = period_ms * 1e-3 or self.period  # realtime steps, wall clock
@@ -136,6 +161,9 @@ class SimBridge(Node):
         self.obs_pub = pub(
             Float64MultiArray, 'observation', CONTROL_QOS, qos_overriding_options=qos
         )
+        # pixels: every frame goes out once, reliably and deep enough for a recorder
+        self.image_pub = pub(Image, 'image', RECORD_QOS, qos_overriding_options=qos) \
+            if self.pixels else None
         self.transition_pub = pub(
             Float64MultiArray, 'transition', RECORD_QOS, qos_overriding_options=qos
         )
@@ -149,7 +177,9 @@ class SimBridge(Node):
         # the task's identity for recorders and trainers (bags from different tasks never mix)
         self.env_pub = quiet(self, String, 'environment', LATCHED_QOS)
         info = dict(spec.to_dict(), control_period_s=self.period, max_episode_steps=limit,
-                    seed=seed, mode=self.mode)
+                    seed=seed, mode=self.mode, observation=observation, action_repeat=repeat)
+        if self.pixels:
+            info['camera_frame'] = self.camera_frame
         self.env_pub.publish(String(data=json.dumps(info)))
         group = MutuallyExclusiveCallbackGroup()
         # one lock serialises the action thread (below) with the timers and the reset service
@@ -171,6 +201,7 @@ class SimBridge(Node):
         self.started = False
         self.connected = False  # an action has arrived (lockstep startup handshake)
         self.sim_time_ns = 0
+        self.obs_ns = 0  # pixels: the stamp of the current observation's image
         self.steps, self.returns, self.t0 = 0, [], time.perf_counter()
         self.stale = 0
         self.warn = Throttle(self)
@@ -213,10 +244,32 @@ class SimBridge(Node):
 
     def publish_observation(self) -> None:
         """Send the current observation, tagged with its episode and step."""
-        self.obs_pub.publish(
-            array_msg(self.sim.obs, transition.tag(self.sim.episode, self.sim.step))
-        )
+        self.send_observation()
         self.waiting_since = time.perf_counter()
+
+    def send_observation(self) -> None:
+        """
+        Publish the current observation (pixels: its image first, then the stamp record).
+
+        A pixel observation goes out as the frame on 'image' and, on 'observation', a record
+        with the step's tag whose data is that image's stamp [sec, nanosec] (docs/nodes.md).
+        """
+        label = transition.tag(self.sim.episode, self.sim.step)
+        if self.pixels:
+            self.image_pub.publish(self.image_msg(self.sim.obs, self.obs_ns))
+            self.obs_pub.publish(array_msg(_stamp(self.obs_ns), label))
+        else:
+            self.obs_pub.publish(array_msg(self.sim.obs, label))
+
+    def image_msg(self, frame: np.ndarray, ns: int) -> Image:
+        """Return a frame [3, H, W] uint8 as a sensor_msgs/Image (rgb8) at ``ns`` sim time."""
+        msg = Image()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+        msg.header.frame_id = self.camera_frame
+        msg.height, msg.width = int(frame.shape[1]), int(frame.shape[2])
+        msg.encoding, msg.is_bigendian, msg.step = 'rgb8', 0, 3 * int(frame.shape[2])
+        msg.data = np.ascontiguousarray(frame.transpose(1, 2, 0)).tobytes()
+        return msg
 
     def step(self, action: list[float] | None, reasoning_steps: int = 0) -> None:
         """Sanitise, step, publish everything about the step, then the next observation."""
@@ -226,6 +279,18 @@ class SimBridge(Node):
         out = self.sim.apply(a, reasoning_steps if action is not None else 0)
         self.steps += 1
         done = out.episode_return is not None
+        self.sim_time_ns += int(round(self.period * 1e9))
+        if self.pixels:
+            # the record names frames by their images' stamps; an episode's last frame goes out
+            # for recorders only, and the next episode's first frame is 1 ns later (unique)
+            t = out.transition
+            obs_ns, self.obs_ns = self.obs_ns, self.sim_time_ns
+            if done:
+                self.image_pub.publish(self.image_msg(t.next_observation, self.obs_ns))
+            record = dataclasses.replace(t, observation=_stamp(obs_ns),
+                                         next_observation=_stamp(self.obs_ns))
+            self.obs_ns += int(done)
+            out = dataclasses.replace(out, transition=record)
         last = done and self.episodes and len(self.returns) + 1 >= self.episodes
         if self.learner:
             self.window.sent((out.transition.episode, out.transition.step))
@@ -236,9 +301,9 @@ class SimBridge(Node):
                 else:
                     self.publish_observation()
             else:
-                tag = (self.sim.episode, self.sim.step)
-                self.obs_pub.publish(array_msg(self.sim.obs, transition.tag(*tag)))
-                self.sent, self.fresh = (tag, time.perf_counter()), False
+                self.send_observation()
+                self.sent = ((self.sim.episode, self.sim.step), time.perf_counter())
+                self.fresh = False
         self.publish_step(out)
         if done:
             self.returns.append(out.episode_return)
@@ -252,7 +317,6 @@ class SimBridge(Node):
         self.reward_pub.publish(Float64(data=t.reward))
         self.terminated_pub.publish(Bool(data=t.terminated))
         self.truncated_pub.publish(Bool(data=t.truncated))
-        self.sim_time_ns += int(round(self.period * 1e9))
         clock = Clock()
         clock.clock.sec, clock.clock.nanosec = divmod(self.sim_time_ns, 1_000_000_000)
         self.clock_pub.publish(clock)
@@ -292,6 +356,9 @@ class SimBridge(Node):
         """Start once a policy is connected; hold the safe action when one is late."""
         if not self.started:
             recorder = self.transition_pub.get_subscription_count() >= self.wait_for_subscribers
+            if self.pixels and self.wait_for_subscribers:  # the recorders' and the policy's
+                recorder = recorder and (self.image_pub.get_subscription_count()
+                                         >= self.wait_for_subscribers + 1)
             if (
                 self.obs_pub.get_subscription_count()
                 and self.actions.sub.get_publisher_count()  # the remapped topic's
@@ -318,10 +385,7 @@ class SimBridge(Node):
         if not self.connected and waited > 0.25:
             # discovery is asymmetric: the policy's reader may match after our first sample went
             # out. Until the first action arrives, resend the (same-tag) observation.
-            self.obs_pub.publish(
-                array_msg(self.sim.obs, transition.tag(self.sim.episode, self.sim.step))
-            )
-            self.waiting_since = time.perf_counter()
+            self.publish_observation()
         elif waited * 1e3 > self.timeout:
             self.step(None)
 
@@ -364,6 +428,7 @@ class SimBridge(Node):
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """End the current episode without a transition and start a new one."""
         self.sim.restart_episode()
+        self.obs_ns += 1  # a new frame: a stamp of its own
         self.held_since = None  # the new episode's observation goes out now
         if self.started and self.mode == 'lockstep':
             self.publish_observation()
@@ -446,6 +511,11 @@ class SimBridge(Node):
         """Stop the action thread and release the simulator."""
         self.actions.close()
         self.sim.env.close()
+
+
+def _stamp(ns: int) -> list[float]:
+    """Return a stamp as the [sec, nanosec] pair a pixel observation record carries."""
+    return [float(x) for x in divmod(ns, 1_000_000_000)]
 
 
 def main(args: list[str] | None = None) -> int:

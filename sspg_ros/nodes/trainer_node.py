@@ -94,7 +94,7 @@ class TrainerNode(Node):
         cfg = cfg.replace('train', seed=seed, **({'device': device} if device else {}))
         self.fallback = None
         if env:
-            sim = make_env(env, cfg.train.max_episode_steps)
+            sim = make_env(env, cfg.train.max_episode_steps, cfg)
             self.fallback = sim.spec
             sim.close()
         self.earn_from = 0  # one-shot: every transition of the finished bags earns updates

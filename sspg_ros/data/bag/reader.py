@@ -3,9 +3,11 @@ Read transitions back from MCAP bags (ours, or what ``ros2 bag record -s mcap`` 
 
 The transition topic is the one whose last name segment is ``transition`` (type
 ``std_msgs/msg/Float64MultiArray``, layout in ``sspg_ros.data.transition``); the optional
-``environment`` topic (``std_msgs/msg/String``, JSON) names the task. CDR is parsed directly:
-the layout prefix of a stream rarely changes, so after the first message a record costs one
-``np.frombuffer``.
+``environment`` topic (``std_msgs/msg/String``, JSON) names the task. A pixel task's records (its
+environment has an ``obs_shape``) name their observations by the stamps of the frames on the
+``image`` topic (``sensor_msgs/msg/Image``, rgb8), which the reader puts back in their place.
+CDR is parsed directly: the layout prefix of a stream rarely changes, so after the first message a
+record costs one ``np.frombuffer``.
 
 Nothing is mis-paired: every record is self-contained, and its (episode, step) indices reveal
 lost records (counted as ``missing``) and repeats (skipped). Records that cannot be decoded or hold
@@ -15,6 +17,7 @@ naming the file and the reason.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 import json
 from pathlib import Path
@@ -33,6 +36,7 @@ from sspg_ros.errors import SspgError
 
 ARRAY_TYPE = 'std_msgs/msg/Float64MultiArray'
 STRING_TYPE = 'std_msgs/msg/String'
+IMAGE_TYPE = 'sensor_msgs/msg/Image'
 
 
 class BagError(SspgError, ValueError):
@@ -87,6 +91,25 @@ def parse_string(buf: bytes) -> str:
     return bytes(buf[8:8 + n - 1]).decode()
 
 
+def parse_image(buf: bytes) -> tuple[int, int, int, str, int, np.ndarray]:
+    """Parse a sensor_msgs/Image: (stamp in ns, height, width, encoding, step, data bytes)."""
+    e = _endian(buf)
+    try:
+        sec, nanosec, n = struct.unpack_from(e + 'iII', buf, 4)
+        pos = _align(16 + n, 4)
+        height, width, n = struct.unpack_from(e + 'III', buf, pos)
+        encoding = bytes(buf[pos + 12:pos + 11 + n]).decode()
+        pos = pos + 12 + n + 1  # is_bigendian
+        pos = _align(pos, 4)
+        step, count = struct.unpack_from(e + 'II', buf, pos)
+    except (struct.error, UnicodeDecodeError) as err:
+        raise TransitionError(f'truncated or malformed sensor_msgs/Image ({err})') from None
+    if pos + 8 + count > len(buf):
+        raise TransitionError(f'sensor_msgs/Image claims {count} bytes of data')
+    data = np.frombuffer(buf, np.uint8, count, pos + 8)
+    return sec * 1_000_000_000 + nanosec, height, width, encoding, step, data
+
+
 class TransitionDecoder:
     """Decode transition records, reusing the parsed layout while it does not change."""
 
@@ -120,20 +143,23 @@ class ReadSummary:
     undecodable: int = 0
     non_finite: int = 0
     wrong_size: int = 0
+    missing_frames: int = 0  # pixel bags: records whose image is not in the bag
     corrupt_chunks: int = 0
     restarts: int = 0  # the indices started again at step 0 (a restarted simulator)
     notes: list[str] = field(default_factory=list)
 
     def skipped(self) -> int:
         """Return the number of records read but not used."""
-        return self.repeated + self.undecodable + self.non_finite + self.wrong_size
+        return (self.repeated + self.undecodable + self.non_finite + self.wrong_size
+                + self.missing_frames)
 
     def text(self) -> str:
         """One line for logs."""
         return (
             f'{self.files} file(s), {self.transitions} transitions; skipped {self.skipped()} '
             f'(repeated {self.repeated}, undecodable {self.undecodable}, non-finite '
-            f'{self.non_finite}, wrong size {self.wrong_size}); missing by step index '
+            f'{self.non_finite}, wrong size {self.wrong_size}, no image '
+            f'{self.missing_frames}); missing by step index '
             f'{self.missing}; {self.corrupt_chunks} corrupt chunk(s) skipped; '
             f'{self.restarts} simulator restart(s)'
         )
@@ -147,6 +173,12 @@ class BagFile:
     transition_topic: str
     environment: dict[str, Any] | None
     channel_ids: set[int] = field(default_factory=set)
+    image_ids: set[int] = field(default_factory=set)  # pixel bags: the 'image' channel
+
+    @property
+    def pixels(self) -> bool:
+        """Tell whether the records name their observations by image stamp (pixel tasks)."""
+        return bool(self.environment and self.environment.get('obs_shape'))
 
 
 def _last_segment(topic: str) -> str:
@@ -198,7 +230,14 @@ def open_file(path: Path, topic: str | None = None) -> BagFile:
             raise
         raise BagError(f'{path}: not a readable MCAP file ({type(e).__name__}: {e})') from None
     ids = {c.id for c in summary.channels.values() if c.topic == name}
-    return BagFile(path, name, environment, ids)
+    bag = BagFile(path, name, environment, ids)
+    if bag.pixels:
+        image_topic = _pick(types, 'image', None, path)
+        if image_topic is None or types[image_topic] != IMAGE_TYPE:
+            raise BagError(f"{path}: a pixel task's bag needs its {IMAGE_TYPE} topic "
+                           f"'image' (topics: {sorted(types)}); record it with the transitions")
+        bag.image_ids = {c.id for c in summary.channels.values() if c.topic == image_topic}
+    return bag
 
 
 def _chunks(fh: Any, path: Path, summary: ReadSummary) -> Iterator[list]:
@@ -221,14 +260,58 @@ def _chunks(fh: Any, path: Path, summary: ReadSummary) -> Iterator[list]:
             summary.notes.append(f'{path}: chunk at byte {ci.chunk_start_offset} skipped ({e})')
 
 
+def _read_frames(
+    bag: BagFile, fh: Any, summary: ReadSummary, frames: dict[int, np.ndarray]
+) -> None:
+    """Pixel bags: add the file's images to ``frames`` (stamp → [3, H, W] uint8)."""
+    shape = tuple(bag.environment['obs_shape']) if bag.environment else ()
+    for records in _chunks(fh, bag.path, summary):
+        for msg in records:
+            if not isinstance(msg, Message) or msg.channel_id not in bag.image_ids:
+                continue
+            try:
+                stamp, h, w, encoding, step, data = parse_image(msg.data)
+            except TransitionError:
+                summary.undecodable += 1
+                continue
+            if encoding != 'rgb8' or (3, h, w) != shape or step != 3 * w or data.size != h * step:
+                summary.wrong_size += 1
+                continue
+            frames[stamp] = data.reshape(h, w, 3).transpose(2, 0, 1)
+
+
+def _with_frames(t: Transition, frames: dict[int, np.ndarray]) -> Transition | None:
+    """Replace a pixel record's image stamps by the frames; None if one is not in the bag."""
+    keys = []
+    for ref in (t.observation, t.next_observation):
+        if len(ref) != 2:
+            return None
+        keys.append(int(ref[0]) * 1_000_000_000 + int(ref[1]))
+    if keys[0] not in frames or keys[1] not in frames:
+        return None
+    return dataclasses.replace(t, observation=frames[keys[0]], next_observation=frames[keys[1]])
+
+
 def iter_file(
-    bag: BagFile, summary: ReadSummary, last: list[tuple[int, int, bool]] | None = None
+    bag: BagFile,
+    summary: ReadSummary,
+    last: list[tuple[int, int, bool]] | None = None,
+    frames: dict[int, np.ndarray] | None = None,
 ) -> Iterator[Transition]:
-    """Yield a file's valid transitions in recorded order, counting what is skipped."""
+    """
+    Yield a file's valid transitions in recorded order, counting what is skipped.
+
+    Pixel bags: each record's observation and next observation are the frames of the images it
+    names; ``frames`` carries the images of the previous file of the bag (a record can name a
+    frame recorded just before a split).
+    """
     decoder = TransitionDecoder()
     prev = last if last is not None else []
+    frames = {} if frames is None else frames
     try:
         with open(bag.path, 'rb') as fh:
+            if bag.pixels:
+                _read_frames(bag, fh, summary, frames)
             for records in _chunks(fh, bag.path, summary):
                 channel = bag.channel_ids
                 for msg in records:
@@ -261,6 +344,12 @@ def iter_file(
                     else:
                         summary.missing += t.step
                     prev[:] = [(t.episode, t.step, t.terminated or t.truncated)]
+                    if bag.pixels:
+                        with_frames = _with_frames(t, frames)
+                        if with_frames is None:
+                            summary.missing_frames += 1
+                            continue
+                        t = with_frames
                     summary.transitions += 1
                     yield t
     except (McapError, OSError, struct.error, EOFError) as e:
@@ -274,6 +363,7 @@ def read_transitions(
     summary, env, out = ReadSummary(), None, []
     for p in paths:
         last: list[tuple[int, int, bool]] = []
+        frames: dict[int, np.ndarray] = {}
         for f in rosbag2.bag_files(p):
             bag = open_file(f, topic)
             if bag.environment is not None:
@@ -284,5 +374,8 @@ def read_transitions(
                     )
                 env = env or bag.environment
             summary.files += 1
-            out.extend(iter_file(bag, summary, last))
+            out.extend(iter_file(bag, summary, last, frames))
+            if len(frames) > 64:  # the next file needs at most the newest frames of this one
+                for stamp in sorted(frames)[:-64]:
+                    del frames[stamp]
     return out, summary, env
