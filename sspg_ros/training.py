@@ -72,7 +72,7 @@ def observer(cfg: Config, env: Env) -> Callable[[np.ndarray, bool], np.ndarray]:
 def evaluate(agent: Agent, env: Env, episodes: int) -> tuple[float, float, float]:
     """Evaluate with the eval memory, N̂ untouched (spec §4.6): mean, std return, mean length."""
     returns, lengths = [], []
-    see = observer(agent.cfg, env)
+    see = observer(agent.actor.cfg, env)
     for _ in range(episodes):
         obs, done, ret, n = env.reset(), False, 0.0, 0
         obs = see(obs, True)
