@@ -8,8 +8,11 @@ side (``core.pixels.FrameStack``), as a camera driver would publish them one at 
 
 from __future__ import annotations
 
+import atexit
 import os
-from typing import Any
+import queue
+import threading
+from typing import Any, Callable
 
 import numpy as np
 from sspg_ros.config import PixelConfig
@@ -56,6 +59,7 @@ class DMCEnv(Env):
         self.spec.validate()
         self.control_period = float(self.env.control_timestep())
         self._t = 0
+        self._renderer: _RenderThread | None = None
 
     def _flat(self, ts: Any) -> np.ndarray:
         return np.concatenate(
@@ -63,7 +67,22 @@ class DMCEnv(Env):
         )
 
     def frame(self) -> np.ndarray:
-        """Render the observation camera: [3, size, size] uint8."""
+        """
+        Render the observation camera: [3, size, size] uint8.
+
+        Rendering runs on one thread of its own: an EGL context is current on one thread only,
+        and a node steps the task from its executor and from its control thread alike.
+        """
+        if self._renderer is None:
+            self._renderer = _RenderThread()
+            frame = self._renderer.call(self._render_frame)  # creates the context
+            # free it on its own thread before dm_control's exit hook, registered by that first
+            # render, tries to from the main thread (hooks run last-registered first)
+            atexit.register(self._free_contexts)
+            return frame
+        return self._renderer.call(self._render_frame)
+
+    def _render_frame(self) -> np.ndarray:
         size = self.spec.obs_shape[1]
         img = self.env.physics.render(height=size, width=size, camera_id=self.camera)
         return np.ascontiguousarray(img.transpose(2, 0, 1))
@@ -105,8 +124,44 @@ class DMCEnv(Env):
 
     def render(self) -> np.ndarray:
         """RGB frame of camera 0."""
+        if self._renderer is not None:  # the observation frames' context lives on that thread
+            return self._renderer.call(self.env.physics.render, 240, 320, 0)
         return self.env.physics.render(height=240, width=320, camera_id=0)
 
+    def _free_contexts(self) -> None:
+        physics = self.env.physics
+        if self._renderer is not None and physics._contexts:  # noqa: SLF001 - dm_control's own
+            self._renderer.call(physics._free_rendering_contexts)
+
     def close(self) -> None:
-        """Close the environment."""
+        """Close the environment, its GL context freed on the thread that made it."""
+        self._free_contexts()
         self.env.close()
+
+
+class _RenderThread:
+    """One daemon thread that runs every call made through it (an EGL context's own thread)."""
+
+    def __init__(self) -> None:
+        self.jobs: queue.Queue = queue.Queue()
+        threading.Thread(target=self._run, name='dmc-render', daemon=True).start()
+
+    def _run(self) -> None:
+        while True:
+            fn, args, box, done = self.jobs.get()
+            try:
+                box.append((True, fn(*args)))
+            except BaseException as e:  # noqa: B902 - handed back to the caller
+                box.append((False, e))
+            done.set()
+
+    def call(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """Run ``fn(*args)`` on the thread and return its result (or raise its exception)."""
+        box: list = []
+        done = threading.Event()
+        self.jobs.put((fn, args, box, done))
+        done.wait()
+        ok, value = box[0]
+        if not ok:
+            raise value
+        return value
