@@ -5,6 +5,10 @@ Render one evaluation episode of a checkpoint to a GIF, headless (run with ``MUJ
         --checkpoint checkpoints/inverted_pendulum_sspg --env InvertedPendulum-v5 \
         --out runs/demo/episode.gif
 
+A dm_control task (``--env dmc:cartpole-balance``) takes the checkpoint's observation settings: a
+pixel policy acts on its stack of rendered frames, and the GIF shows what it saw (its own
+``pixels.size`` frames, enlarged 3×).
+
 Every ``--every``-th step of the first ``--frames`` × ``--every`` steps is kept; the episode's
 return is printed (the whole episode runs, rendered or not). ``--plot`` also writes a PNG of the
 episode: the reward and the reasoning steps of every decision.
@@ -18,7 +22,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 from sspg_ros.core.checkpoint import load_actor
+from sspg_ros.envs import make_env
 from sspg_ros.envs.gym import GymEnv
+from sspg_ros.training import observer
 import torch
 
 
@@ -26,7 +32,7 @@ def main() -> None:
     """Write the GIF and print the return."""
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--checkpoint', type=Path, required=True)
-    p.add_argument('--env', required=True, help='a Gymnasium MuJoCo id')
+    p.add_argument('--env', required=True, help='a Gymnasium MuJoCo id or dmc:<domain>-<task>')
     p.add_argument('--out', type=Path, default=Path('runs/demo/episode.gif'))
     p.add_argument('--frames', type=int, default=100)
     p.add_argument('--every', type=int, default=4)
@@ -34,16 +40,26 @@ def main() -> None:
     p.add_argument('--plot', type=Path, help='PNG of reward and reasoning steps per decision')
     args = p.parse_args()
     torch.set_num_threads(1)
-    env = GymEnv(args.env, render_mode='rgb_array')
-    follow(env)
-    actor, _ = load_actor(args.checkpoint, expect=env.spec)
-    obs, done, ret, t, frames = env.reset(seed=args.seed), False, 0.0, 0, []
+    if args.env.startswith('dmc:'):
+        actor, _ = load_actor(args.checkpoint)
+        env = make_env(args.env, actor.cfg.train.max_episode_steps, actor.cfg)
+        pixels = env.spec.pixels
+    else:
+        env = GymEnv(args.env, render_mode='rgb_array')
+        follow(env)
+        actor, _ = load_actor(args.checkpoint, expect=env.spec)
+        pixels = False
+    see = observer(actor.cfg, env)
+    obs = env.reset(seed=args.seed)
+    seen, done, ret, t, frames = see(obs, True), False, 0.0, 0, []
     rewards, steps = [], []
     while not done:
         if t % args.every == 0 and len(frames) < args.frames:
-            frames.append(Image.fromarray(np.ascontiguousarray(env.render())))
-        action, info = actor.act(obs, 'eval')
+            img = obs.transpose(1, 2, 0).repeat(3, 0).repeat(3, 1) if pixels else env.render()
+            frames.append(Image.fromarray(np.ascontiguousarray(img)))
+        action, info = actor.act(seen, 'eval')
         obs, r, term, trunc = env.step(action)
+        seen = see(obs, False)
         ret, done, t = ret + r, term or trunc, t + 1
         rewards.append(r)
         steps.append(info.steps)

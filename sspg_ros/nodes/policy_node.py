@@ -228,6 +228,7 @@ class PolicyNode(Node):
             'checkpoint': str(Path(path).resolve()),
             'task': spec.task,
             'obs_dim': spec.obs_dim,
+            'obs_shape': list(spec.obs_shape),  # [3, H, W] for a pixel policy, [] for state
             'action_dim': spec.action_dim,
             'action_low': list(spec.action_low),
             'action_high': list(spec.action_high),
