@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 
+from mcap_ros2.writer import Writer as Ros2Writer
 import numpy as np
 import pytest
 from sspg_ros.config import Config, config_from_dict, ConfigError
@@ -20,6 +21,10 @@ from sspg_ros.core.learner import Learner
 from sspg_ros.core.losses import penalised_value
 from sspg_ros.core.pixels import annealed_target_entropy, FrameStack, PixelEncoder, random_shift
 from sspg_ros.core.replay import Batch, FrameReplay
+from sspg_ros.data import transition
+from sspg_ros.data.bag.reader import BagError, read_transitions
+from sspg_ros.data.bag.rosbag2 import message_definition
+from sspg_ros.deploy import image_frame, ObservationError, PixelObservations
 import torch
 import torch.nn.functional as F
 import yaml
@@ -322,3 +327,69 @@ def test_pixel_training_cli_renders_learns_and_resumes_exactly(tmp_path):
     meta = json.loads((tmp_path / 'whole' / 'checkpoint' / 'meta.json').read_text())
     assert meta['spec']['obs_shape'] == [3, SIZE, SIZE]
     assert meta['learner']['num_updates'] == len(range(20, 61, 2))  # one every 2 agent steps
+
+
+def test_pixel_observations_pair_images_and_records_in_either_order():
+    joined = PixelObservations(2)
+    assert joined.add_image(10, _frame(1)) == []
+    label, obs = joined.add_observation('e0s0', [0.0, 10.0])  # image first
+    assert label == 'e0s0' and obs[::3, 0, 0].tolist() == [1, 1]
+    assert joined.add_observation('e0s1', [0.0, 20.0]) is None  # record first: waits
+    (label, obs), = joined.add_image(20, _frame(2))
+    assert label == 'e0s1' and obs[::3, 0, 0].tolist() == [1, 2]
+    again = joined.add_observation('e0s1', [0.0, 20.0])  # a resent observation: same stack
+    assert again[1][::3, 0, 0].tolist() == [1, 2]
+    joined.add_image(30, _frame(3))
+    assert joined.add_observation('e1s0', [0.0, 30.0])[1][::3, 0, 0].tolist() == [3, 3]
+    with pytest.raises(ObservationError, match=r'image stamp \[sec, nanosec\]'):
+        joined.add_observation('e1s1', [1.0, 2.0, 3.0])
+    rgb = np.zeros((SIZE, SIZE, 3), np.uint8)
+    assert image_frame('rgb8', SIZE, SIZE, 3 * SIZE, rgb.tobytes(), (SIZE, SIZE)).shape == (
+        3, SIZE, SIZE)
+    for args, why in ((('bgr8', SIZE, SIZE, 3 * SIZE), "encoding is 'bgr8'"),
+                      (('rgb8', 10, 10, 30), 'image is 10x10'),
+                      (('rgb8', SIZE, SIZE, 3 * SIZE + 4), 'row step')):
+        with pytest.raises(ObservationError, match=why):
+            image_frame(*args, rgb.tobytes(), (SIZE, SIZE))
+
+
+def _pixel_bag(path, frames, skip_image=None, images=True):
+    """Write a pixel bag with mcap-ros2-support: frames on /image, records naming their stamps."""
+    with open(path, 'wb') as fh:
+        w = Ros2Writer(fh, chunk_size=4096)
+        env = w.register_msgdef('std_msgs/msg/String', message_definition('std_msgs/msg/String'))
+        w.write_message('/environment', env, {'data': json.dumps(SPEC.to_dict())}, 0, 0)
+        arr = w.register_msgdef('std_msgs/msg/Float64MultiArray',
+                                message_definition('std_msgs/msg/Float64MultiArray'))
+        image = 'sensor_msgs/msg/Image'
+        img = w.register_msgdef(image, message_definition(image))
+        for i, f in enumerate(frames):
+            if images and i != skip_image:
+                w.write_message('/image', img, {
+                    'header': {'stamp': {'sec': 1, 'nanosec': i}, 'frame_id': 'camera'},
+                    'height': SIZE, 'width': SIZE, 'encoding': 'rgb8', 'is_bigendian': 0,
+                    'step': 3 * SIZE, 'data': f.transpose(1, 2, 0).tobytes()}, 10 + i, 10 + i)
+            if i:
+                t = transition.Transition(np.array([1.0, i - 1]), np.array([0.5]), float(i),
+                                          np.array([1.0, i]), False, i == len(frames) - 1, 0,
+                                          i - 1, 0)
+                dims, data = transition.encode(t)
+                w.write_message('/transition', arr, {'layout': {
+                    'dim': [{'label': n, 'size': s, 'stride': st} for n, s, st in dims],
+                    'data_offset': 0}, 'data': data}, 10 + i, 10 + i)
+        w.finish()
+    return path
+
+
+def test_pixel_bags_from_another_writer_give_back_every_frame(tmp_path):
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, (3, SIZE, SIZE), dtype=np.uint8) for _ in range(6)]
+    got, summary, env = read_transitions([_pixel_bag(tmp_path / 'a.mcap', frames)])
+    assert env['obs_shape'] == [3, SIZE, SIZE] and len(got) == 5
+    for i, t in enumerate(got):
+        assert np.array_equal(t.observation, frames[i])
+        assert np.array_equal(t.next_observation, frames[i + 1]) and t.reward == i + 1
+    got, summary, _ = read_transitions([_pixel_bag(tmp_path / 'b.mcap', frames, skip_image=2)])
+    assert len(got) == 3 and summary.missing_frames == 2  # the two records naming frame 2
+    with pytest.raises(BagError, match="needs its sensor_msgs/msg/Image topic 'image'"):
+        read_transitions([_pixel_bag(tmp_path / 'c.mcap', frames, images=False)])
