@@ -393,3 +393,19 @@ def test_pixel_bags_from_another_writer_give_back_every_frame(tmp_path):
     assert len(got) == 3 and summary.missing_frames == 2  # the two records naming frame 2
     with pytest.raises(BagError, match="needs its sensor_msgs/msg/Image topic 'image'"):
         read_transitions([_pixel_bag(tmp_path / 'c.mcap', frames, images=False)])
+
+
+def test_a_learner_with_an_acting_copy_acts_as_the_shared_one():
+    # the path a GPU learner takes (the actor keeps CPU copies of the policy and the encoder)
+    shared, copied = Learner(_cfg(), SPEC), Learner(_cfg(), SPEC, acting_copy=True)
+    assert copied.actor.encoder is not copied.agent.encoder
+    obs = np.random.default_rng(1).integers(0, 256, (6, SIZE, SIZE), dtype=np.uint8)
+    for learner in (shared, copied):
+        _fill(learner.replay, 2, 30)
+        for _ in range(3):
+            learner.agent.update(learner.sample(), True)
+    a, _ = shared.actor.act(obs, 'explore')
+    b, _ = copied.actor.act(obs, 'explore')
+    assert np.array_equal(a, b)
+    for p, q in zip(copied.actor.encoder.parameters(), copied.agent.encoder.parameters()):
+        assert torch.equal(p, q)

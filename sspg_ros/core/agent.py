@@ -289,6 +289,8 @@ class Agent:
         self.critic_opt.step()
         if self.encoder_opt is not None:
             self.encoder_opt.step()
+            if self.actor.encoder is not self.encoder:  # the acting copy sees the new encoder
+                self.actor.encoder.load_state_dict(self.encoder.state_dict())
         self.critic.body.stale = True
         return {'critic_loss': critic_loss.detach(), 'q_mean': q.detach().mean()}
 
