@@ -273,8 +273,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.list:
         for t in exp.trials:
             d = exp.out / t.name
-            state = ('finished' if (d / DONE).exists() else
-                     'started' if (d / 'checkpoint' / 'meta.json').exists() else 'not started')
+            # an SB3 trial keeps no sspg_ros checkpoint: its metrics say it started
+            started = (d / 'checkpoint' / 'meta.json').exists() or (d / 'metrics.csv').exists()
+            state = 'finished' if (d / DONE).exists() else 'started' if started else 'not started'
             print(f'{t.name}: {state}')
         return 0
     return 1 if run_sweep(exp, args.address, args.max_concurrent, args.only) else 0
