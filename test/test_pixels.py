@@ -409,3 +409,18 @@ def test_a_learner_with_an_acting_copy_acts_as_the_shared_one():
     assert np.array_equal(a, b)
     for p, q in zip(copied.actor.encoder.parameters(), copied.agent.encoder.parameters()):
         assert torch.equal(p, q)
+
+
+def test_a_weights_swap_takes_the_encoder_and_the_read_out_critics(tmp_path):
+    # policy_node's hot swap: an argmax_q pixel policy must not keep its old critics or encoder
+    paths = []
+    for seed in (0, 1):
+        learner = Learner(_cfg(train={'seed': seed}), SPEC)
+        _fill(learner.replay, 2, 30)
+        learner.agent.update(learner.sample(), True)
+        paths.append(learner.save(tmp_path / f'ckpt{seed}'))
+    (old, _), (new, _) = load_actor(paths[0]), load_actor(paths[1])
+    assert old.take_weights(new)
+    for a, b in ((old.encoder, new.encoder), (old.critic, new.critic), (old.policy, new.policy)):
+        assert all(torch.equal(p, q) for p, q in zip(a.state_dict().values(),
+                                                     b.state_dict().values()))

@@ -91,6 +91,9 @@ class Actor:
         """
         Take another actor's policy weights in place; keep the memories, N̂ and generators.
 
+        The encoder (pixels) and the critics of the argmax_q read-out, where both actors have
+        them, are taken too.
+
         A policy node's hot-swap: acting goes on from the same memories (spec §4.1). Returns
         False, changing nothing, when the two networks differ in shape or kind.
         """
@@ -101,11 +104,14 @@ class Actor:
             return False
         if (self.encoder is None) != (other.encoder is None):
             return False
-        if self.encoder is not None and other.encoder is not None:
-            enc_mine, enc_theirs = self.encoder.state_dict(), other.encoder.state_dict()
-            if any(enc_mine[k].shape != v.shape for k, v in enc_theirs.items()):
+        extra = [(mod, getattr(other, name)) for name in ('encoder', 'critic')
+                 if (mod := getattr(self, name)) is not None and getattr(other, name) is not None]
+        for mod, new in extra:  # the encoder (pixels) and the argmax_q read-out's critics
+            a, b = mod.state_dict(), new.state_dict()
+            if a.keys() != b.keys() or any(a[k].shape != b[k].shape for k in a):
                 return False
-            self.encoder.load_state_dict(enc_theirs)
+        for mod, new in extra:
+            mod.load_state_dict(new.state_dict())
         self.policy.load_state_dict(theirs)  # copies in place: the acting loop's views stay valid
         self.policy.body.stale = other.policy.body.stale
         return True
