@@ -18,6 +18,7 @@ import time
 from typing import Sequence
 
 import numpy as np
+from sspg_ros.data.transition import parse_tag
 from sspg_ros.errors import SspgError
 
 DEFAULT_CHECKPOINT = 'hopper_sspg_lite'  # matches sim_bridge's default env, Hopper-v5
@@ -241,8 +242,6 @@ class PixelObservations:
         return self._stacked(label, frame)
 
     def _stacked(self, label: str, frame: np.ndarray) -> tuple[str, np.ndarray]:
-        from sspg_ros.data.transition import parse_tag
-
         if self.last is not None and self.last[0] == label:
             return self.last
         tag = parse_tag(label)
