@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from sspg_ros.config import Config, config_from_dict, ConfigError
 from sspg_ros.core.agent import Agent, rollout
-from sspg_ros.core.checkpoint import CheckpointError, load_actor
+from sspg_ros.core.checkpoint import CheckpointError, export_policy, load_actor
 from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.distributions import mixture_log_prob
 from sspg_ros.core.learner import Learner
@@ -244,6 +244,26 @@ def test_pixel_checkpoint_acts_the_same_after_loading_and_refuses_other_sizes(tm
     (tmp_path / 'ckpt' / 'meta.json').write_text(json.dumps(meta))
     with pytest.raises(CheckpointError, match='config.pixels'):
         load_actor(tmp_path / 'ckpt')
+
+
+def test_an_exported_argmax_q_policy_keeps_its_critics_and_nothing_else_of_the_learner(tmp_path):
+    # the trainer hands policy_node exports: an argmax_q read-out needs the critics in them
+    learner = Learner(_cfg(), SPEC)
+    _fill(learner.replay, 2, 30)
+    learner.agent.update(learner.sample(), True)
+    export = export_policy(learner.save(tmp_path / 'ckpt'), tmp_path / 'export')
+    assert sorted(p.name for p in export.iterdir()) == [
+        'critics.safetensors', 'meta.json', 'policy.safetensors']
+    (full, _), (exported, _) = load_actor(tmp_path / 'ckpt'), load_actor(export)
+    obs = np.random.default_rng(2).integers(0, 256, (6, SIZE, SIZE), dtype=np.uint8)
+    assert np.array_equal(full.act(obs, 'eval')[0], exported.act(obs, 'eval')[0])
+    assert all(torch.equal(p, q) for p, q in zip(full.critic.state_dict().values(),
+                                                 exported.critic.state_dict().values()))
+    meta = json.loads((export / 'meta.json').read_text())
+    del meta['files']['critics.safetensors']
+    (export / 'meta.json').write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match='names neither critics.safetensors'):
+        load_actor(export)
 
 
 def test_pixel_settings_are_checked_by_name():

@@ -9,6 +9,8 @@ A checkpoint is a directory of four files:
   (``memory.*``), and for a pixel task the encoder acting needs (``encoder.*``);
 - ``learner.safetensors`` (resume only): critics, targets, optimiser states, log α, generator
   states, always stored from the CPU, so a checkpoint written on a GPU loads on a CPU and back;
+- ``critics.safetensors`` (a policy export whose read-out is ``argmax_q``, spec §8): the critics
+  alone (``critic.*``), without targets or optimiser states;
 - ``replay.safetensors`` (resume only): the filled replay buffer in insertion order.
 
 The policy loads from meta.json and policy.safetensors alone. Writes go to a temporary sibling
@@ -122,18 +124,29 @@ def save_checkpoint(
 
 
 def export_policy(src: str | Path, dst: str | Path) -> Path:
-    """Copy the policy part of a checkpoint (meta.json + policy.safetensors) to a new directory."""
+    """
+    Copy the policy part of a checkpoint (meta.json + policy.safetensors) to a new directory.
+
+    A policy whose read-out is ``argmax_q`` also gets ``critics.safetensors``: the critics it
+    ranks candidates with, and nothing else of the learner.
+    """
     src, dst = Path(src), Path(dst)
     meta = read_meta(src)
-    tensors = read_tensors(src, 'policy.safetensors', meta)
+    files = {'policy.safetensors': read_tensors(src, 'policy.safetensors', meta)}
+    if config_from_dict(meta['config']).reasoning.eval_action == 'argmax_q':
+        files['critics.safetensors'] = {
+            k: v for k, v in _read_critic_tensors(src, meta).items() if k.startswith('critic.')}
     keep = {
         k: v
         for k, v in meta.items()
         if not k.startswith('_') and k not in ('loop', 'learner', 'files')
     }
+    dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f'.{dst.name}.', dir=dst.parent))
-    save_file(tensors, str(tmp / 'policy.safetensors'))
-    keep['files'] = {'policy.safetensors': {'sha256': _sha256(tmp / 'policy.safetensors')}}
+    keep['files'] = {}
+    for name, tensors in files.items():
+        save_file(tensors, str(tmp / name))
+        keep['files'][name] = {'sha256': _sha256(tmp / name)}
     (tmp / 'meta.json').write_text(json.dumps(keep, indent=1, sort_keys=True))
     _publish_dir(tmp, dst)
     return dst
@@ -273,31 +286,39 @@ def _critic_for_read_out(
     trunk_in: int | None,
 ) -> CriticEnsemble | None:
     """
-    Load the critics the 'argmax_q' read-out needs (DMC code, spec §8) from the learner file.
+    Load the critics the 'argmax_q' read-out needs (DMC code, spec §8).
 
-    None for any other read-out. A policy export without learner.safetensors cannot serve it.
+    From ``critics.safetensors`` (a policy export) or else the learner file; None for any other
+    read-out.
     """
     if cfg.reasoning.eval_action != 'argmax_q':
         return None
-    if 'learner.safetensors' not in meta['files']:
-        raise CheckpointError(
-            f'{path / "meta.json"}: field "config.reasoning.eval_action" is argmax_q, which '
-            'reads the critics, but this checkpoint has no learner.safetensors (a policy '
-            "export); use the trainer's checkpoint or another eval_action")
-    tensors = read_tensors(path, 'learner.safetensors', meta)
+    name = 'critics.safetensors' if 'critics.safetensors' in meta['files'] else 'learner.safetensors'
+    tensors = _read_critic_tensors(path, meta)
     first = tensors.get('critic.body.weight.0')
     if first is None or first.shape[0] != cfg.agent.num_critics:  # checked before building
         raise CheckpointError(
             f'{path / "meta.json"}: field "config.agent.num_critics" is '
-            f'{cfg.agent.num_critics}; learner.safetensors holds '
+            f'{cfg.agent.num_critics}; {name} holds '
             f'{None if first is None else first.shape[0]} critics')
     critic = CriticEnsemble(obs_dim, spec.action_dim, cfg.agent.num_critics, cfg.network,
                             torch.Generator().manual_seed(0), trunk_in)
     stored = {k[7:]: v for k, v in tensors.items() if k.startswith('critic.')}
-    check_keys(path / 'learner.safetensors', stored, critic.state_dict())
+    check_keys(path / name, stored, critic.state_dict())
     critic.load_state_dict(stored)
     critic.requires_grad_(False)
     return critic
+
+
+def _read_critic_tensors(path: Path, meta: dict[str, Any]) -> dict[str, Tensor]:
+    """The tensors of critics.safetensors, or else of learner.safetensors; refused if neither."""
+    for name in ('critics.safetensors', 'learner.safetensors'):
+        if name in meta['files']:
+            return read_tensors(path, name, meta)
+    raise CheckpointError(
+        f'{path / "meta.json"}: field "config.reasoning.eval_action" is argmax_q, which reads '
+        'the critics, but field "files" names neither critics.safetensors nor '
+        "learner.safetensors; export the trainer's checkpoint again or use another eval_action")
 
 
 def _check_network_size(
