@@ -293,7 +293,8 @@ def _critic_for_read_out(
     """
     if cfg.reasoning.eval_action != 'argmax_q':
         return None
-    name = 'critics.safetensors' if 'critics.safetensors' in meta['files'] else 'learner.safetensors'
+    name = ('critics.safetensors' if 'critics.safetensors' in meta['files']
+            else 'learner.safetensors')
     tensors = _read_critic_tensors(path, meta)
     first = tensors.get('critic.body.weight.0')
     if first is None or first.shape[0] != cfg.agent.num_critics:  # checked before building
@@ -311,7 +312,7 @@ def _critic_for_read_out(
 
 
 def _read_critic_tensors(path: Path, meta: dict[str, Any]) -> dict[str, Tensor]:
-    """The tensors of critics.safetensors, or else of learner.safetensors; refused if neither."""
+    """Read critics.safetensors, or else learner.safetensors; refuse a checkpoint with neither."""
     for name in ('critics.safetensors', 'learner.safetensors'):
         if name in meta['files']:
             return read_tensors(path, name, meta)
