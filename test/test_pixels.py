@@ -24,6 +24,7 @@ from sspg_ros.core.replay import Batch, FrameReplay
 from sspg_ros.data import transition
 from sspg_ros.data.bag.reader import BagError, read_transitions
 from sspg_ros.data.bag.rosbag2 import message_definition
+from sspg_ros.data.bag_feed import BagFeed
 from sspg_ros.deploy import image_frame, ObservationError, PixelObservations
 import torch
 import torch.nn.functional as F
@@ -373,8 +374,13 @@ def test_pixel_observations_pair_images_and_records_in_either_order():
             image_frame(*args, rgb.tobytes(), (SIZE, SIZE))
 
 
-def _pixel_bag(path, frames, skip_image=None, images=True):
-    """Write a pixel bag with mcap-ros2-support: frames on /image, records naming their stamps."""
+def _pixel_bag(path, frames, skip_image=None, images=True, start=0, ends=True):
+    """
+    Write a pixel bag with mcap-ros2-support: frames on /image, records naming their stamps.
+
+    ``frames`` are frames ``start``.. of the episode (a split file's); frame i's record names
+    frames i - 1 and i, so a file from ``start`` > 0 first names its predecessor's last frame.
+    """
     with open(path, 'wb') as fh:
         w = Ros2Writer(fh, chunk_size=4096)
         env = w.register_msgdef('std_msgs/msg/String', message_definition('std_msgs/msg/String'))
@@ -383,16 +389,16 @@ def _pixel_bag(path, frames, skip_image=None, images=True):
                                 message_definition('std_msgs/msg/Float64MultiArray'))
         image = 'sensor_msgs/msg/Image'
         img = w.register_msgdef(image, message_definition(image))
-        for i, f in enumerate(frames):
+        for i, f in enumerate(frames, start):
             if images and i != skip_image:
                 w.write_message('/image', img, {
                     'header': {'stamp': {'sec': 1, 'nanosec': i}, 'frame_id': 'camera'},
                     'height': SIZE, 'width': SIZE, 'encoding': 'rgb8', 'is_bigendian': 0,
                     'step': 3 * SIZE, 'data': f.transpose(1, 2, 0).tobytes()}, 10 + i, 10 + i)
             if i:
+                last = ends and i == start + len(frames) - 1
                 t = transition.Transition(np.array([1.0, i - 1]), np.array([0.5]), float(i),
-                                          np.array([1.0, i]), False, i == len(frames) - 1, 0,
-                                          i - 1, 0)
+                                          np.array([1.0, i]), False, last, 0, i - 1, 0)
                 dims, data = transition.encode(t)
                 w.write_message('/transition', arr, {'layout': {
                     'dim': [{'label': n, 'size': s, 'stride': st} for n, s, st in dims],
@@ -413,6 +419,32 @@ def test_pixel_bags_from_another_writer_give_back_every_frame(tmp_path):
     assert len(got) == 3 and summary.missing_frames == 2  # the two records naming frame 2
     with pytest.raises(BagError, match="needs its sensor_msgs/msg/Image topic 'image'"):
         read_transitions([_pixel_bag(tmp_path / 'c.mcap', frames, images=False)])
+
+
+def test_a_restarted_bag_trainer_still_finds_the_frames_a_split_file_names(tmp_path):
+    # rosbag2 splits mid-episode: the second file's first record names the first file's last frame
+    rng = np.random.default_rng(3)
+    frames = [rng.integers(0, 256, (3, SIZE, SIZE), dtype=np.uint8) for _ in range(6)]
+    bag = tmp_path / 'bag'
+    bag.mkdir()
+    first = _pixel_bag(bag / 'bag_0.mcap', frames[:4], ends=False)
+    second = _pixel_bag(bag / 'bag_1.mcap', frames[4:], start=4)
+    feed = BagFeed(_cfg(), tmp_path / 'run', log=lambda _: None)
+    assert feed.ingest(first) == 3
+    feed.save()
+    again = BagFeed(_cfg(), tmp_path / 'run', log=lambda _: None)  # the trainer restarted
+    assert again.ingest(second) == 2 and again.summary.missing_frames == 0
+    stored = again.learner.replay
+    assert len(stored) == 5
+    first.unlink()  # a predecessor removed before the restart: the record is counted, not fatal
+    notes = []
+    third = BagFeed(_cfg(), tmp_path / 'run3', log=notes.append)
+    assert third.ingest(_pixel_bag(bag / 'bag_0.mcap', frames[:4], ends=False)) == 3
+    third.save()
+    (bag / 'bag_0.mcap').unlink()
+    third = BagFeed(_cfg(), tmp_path / 'run3', log=notes.append)
+    assert third.ingest(second) == 1 and third.summary.missing_frames == 1
+    assert any('bag_0.mcap' in n and 'not carried over' in n for n in notes)
 
 
 def test_a_learner_with_an_acting_copy_acts_as_the_shared_one():

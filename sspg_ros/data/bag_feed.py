@@ -20,7 +20,9 @@ from sspg_ros.core.checkpoint import export_policy
 from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.learner import Learner
 from sspg_ros.data.bag import rosbag2
-from sspg_ros.data.bag.reader import BagError, BagFile, iter_file, open_file, ReadSummary
+from sspg_ros.data.bag.reader import (
+    BagError, BagFile, iter_file, open_file, read_frames, ReadSummary
+)
 from sspg_ros.data.transition import Transition
 
 SUMMARY_COUNTS = (
@@ -70,7 +72,8 @@ class BagFeed:
         # episode, so gaps and repeats are judged across files (rosbag2 splits mid-episode)
         self.last: dict[str, list[tuple[int, int, bool]]] = {}
         # pixel bags, per bag directory: the newest frames of the file read last (a split file's
-        # first record can name a frame recorded just before the split); not kept across restarts
+        # first record can name a frame recorded just before the split); after a restart they
+        # are read again from that file (_carried_frames)
         self.frames: dict[str, dict[int, Any]] = {}
         self.summary = ReadSummary()
         self.out.mkdir(parents=True, exist_ok=True)
@@ -111,7 +114,7 @@ class BagFeed:
         directory = str(Path(path).resolve().parent)
         last = self.last.setdefault(directory, [])
         cursor = list(last)  # moved on only once the whole file is read
-        frames = dict(self.frames.get(directory, {}))
+        frames = dict(self._carried_frames(directory, topic) if bag.pixels else {})
         for t in iter_file(bag, read, cursor, frames):
             if not _fits(t, spec):
                 read.wrong_size += 1
@@ -131,6 +134,18 @@ class BagFeed:
             self.frames[directory] = {k: frames[k] for k in sorted(frames)[-64:]}
         self.ingested[key] = len(rows)
         return len(rows)
+
+    def _carried_frames(self, directory: str, topic: str | None) -> dict[int, Any]:
+        """Return the newest frames of ``directory``'s file read last (re-read after a restart)."""
+        if directory not in self.frames:
+            before = [f for f in self.ingested if str(Path(f).parent) == directory]
+            self.frames[directory] = {}
+            if before:  # ingested in file order: the last is the split's predecessor
+                try:
+                    self.frames[directory] = read_frames(Path(before[-1]), topic)
+                except BagError as e:
+                    self.log(f'{e}: its last frames are not carried over')
+        return self.frames[directory]
 
     def add_live(self, t: Transition, spec: EnvSpec, where: str) -> None:
         """

@@ -280,6 +280,23 @@ def _read_frames(
             frames[stamp] = data.reshape(h, w, 3).transpose(2, 0, 1)
 
 
+def read_frames(path: Path, topic: str | None = None, keep: int = 64) -> dict[int, np.ndarray]:
+    """
+    Return the newest ``keep`` frames of a pixel bag's file (stamp → [3, H, W] uint8).
+
+    What a split file's first records may name; {} for a state task's file.
+    """
+    bag = open_file(path, topic)
+    frames: dict[int, np.ndarray] = {}
+    if bag.pixels:
+        try:
+            with open(path, 'rb') as fh:
+                _read_frames(bag, fh, ReadSummary(), frames)
+        except (McapError, OSError, struct.error, EOFError) as e:
+            raise BagError(f'{path}: read failed ({type(e).__name__}: {e})') from None
+    return {k: frames[k] for k in sorted(frames)[-keep:]}
+
+
 def _with_frames(t: Transition, frames: dict[int, np.ndarray]) -> Transition | None:
     """Replace a pixel record's image stamps by the frames; None if one is not in the bag."""
     keys = []
