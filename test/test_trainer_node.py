@@ -194,6 +194,10 @@ def test_sim_bridge_waits_for_the_learner_and_not_without_pacing(
         report(i)
         probe.wait_for(lambda: len(records) == i + 1, 30, f'step {i + 1} after payment {i}')
     assert float(diagnostic_values(diags, SIM).get('learner_wait_s', '0')) >= 0.0
+    # the learner leaves the graph: after LEFT_AFTER_S without it the simulator goes on
+    probe.node.destroy_publisher(progress)
+    probe.wait_for(lambda: len(records) >= 40, 60, 'steps after the learner left')
+    assert 'the learner left; going on without it' in sim.output()
     sim.stop()
     # without pacing the same unpaying learner does not hold it
     records.clear()
@@ -220,13 +224,14 @@ def test_live_trainer_sets_the_pace_and_holds_the_ratio(install, domain, probe, 
     procs.append(Process(install, 'sim_bridge', {'env': TASK, 'seed': 3,
                                                  'wait_for_subscribers': 2}, domain, tmp_path))
     probe.wait_for(lambda: len(live) >= starts + 300, 240, f'{starts + 300} transitions')
+    # counted before the reports: the reports taken after include every payment those waited for
+    received = len(live)
     fields = [parse_progress([d.label for d in m.layout.dim], m.data) for m in list(reports)]
     after = [f for f in fields if f['transitions'] > starts + 10]
     assert after and all(f['updates'] >= 0.9 * f['earned'] for f in after)
     assert max(f['updates'] for f in after) >= 250
     # the simulator is never more than one transition ahead of what the learner paid for
-    last = fields[-1]
-    assert len(live) <= last['transitions'] + 2
+    assert received <= fields[-1]['transitions'] + 2
     sim = diagnostic_values(diags, SIM)
     assert sim.get('paced') == 'True' and float(sim['learner_wait_s']) > 0.0
     probe.wait_for(lambda: float(diagnostic_values(diags, TRAINER).get('ratio', 0)) >= 0.9,

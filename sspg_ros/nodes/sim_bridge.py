@@ -54,6 +54,9 @@ from sspg_ros.ros.fast_subscription import FastSubscription, spin_ms_descriptor_
 from std_msgs.msg import Bool, Float64, Float64MultiArray, Int32, String
 from std_srvs.srv import Trigger
 
+# a paced simulator goes on without its learner once 'learner_progress' has had no publisher for
+# this long (a learner that stopped reporting but is still there: pacing_timeout_s)
+LEFT_AFTER_S = 2.0
 
 # the parameters that may change while running: name -> (attribute, default, range)
 LIVE_PARAMS = {
@@ -190,6 +193,7 @@ class SimBridge(Node):
         self.pacing, self.window = pacing, UnpaidWindow(max_ahead)
         self.learner: dict[str, float] = {}
         self.held_since: float | None = None  # the next observation waits for the learner
+        self.no_learner_since: float | None = None  # since when the graph shows no learner
         self.learner_wait_s = 0.0
         self.progress_sub = self.create_subscription(
             Float64MultiArray, 'learner_progress', self.on_progress, LATCHED_QOS,
@@ -344,6 +348,20 @@ class SimBridge(Node):
         if self.held_since is not None and not self.window.must_wait():
             self.release()
 
+    def learner_gone(self) -> bool:
+        """
+        Tell whether the learner has had no publisher on 'learner_progress' for LEFT_AFTER_S.
+
+        One look is not enough: on a loaded machine the ROS graph can miss a live participant
+        for a moment, and unpacing on that would let the simulator run ahead of its learner.
+        """
+        now = time.perf_counter()
+        if self.progress_sub.get_publisher_count():
+            self.no_learner_since = None
+        elif self.no_learner_since is None:
+            self.no_learner_since = now
+        return self.no_learner_since is not None and now - self.no_learner_since >= LEFT_AFTER_S
+
     def release(self) -> None:
         """Publish the observation that waited for the learner."""
         assert self.held_since is not None
@@ -368,7 +386,7 @@ class SimBridge(Node):
                 self.publish_observation()
             return
         if self.held_since is not None:
-            gone = self.progress_sub.get_publisher_count() == 0
+            gone = self.learner_gone()
             if gone or time.perf_counter() - self.held_since > self.pacing_timeout:
                 self.get_logger().warn(
                     'the learner ' + ('left' if gone else
