@@ -135,7 +135,7 @@ def export_policy(src: str | Path, dst: str | Path) -> Path:
     files = {'policy.safetensors': read_tensors(src, 'policy.safetensors', meta)}
     if config_from_dict(meta['config']).reasoning.eval_action == 'argmax_q':
         files['critics.safetensors'] = {
-            k: v for k, v in _read_critic_tensors(src, meta).items() if k.startswith('critic.')}
+            k: v for k, v in _read_critic_tensors(src, meta)[1].items() if k.startswith('critic.')}
     keep = {
         k: v
         for k, v in meta.items()
@@ -293,9 +293,7 @@ def _critic_for_read_out(
     """
     if cfg.reasoning.eval_action != 'argmax_q':
         return None
-    name = ('critics.safetensors' if 'critics.safetensors' in meta['files']
-            else 'learner.safetensors')
-    tensors = _read_critic_tensors(path, meta)
+    name, tensors = _read_critic_tensors(path, meta)
     first = tensors.get('critic.body.weight.0')
     if first is None or first.shape[0] != cfg.agent.num_critics:  # checked before building
         raise CheckpointError(
@@ -311,11 +309,11 @@ def _critic_for_read_out(
     return critic
 
 
-def _read_critic_tensors(path: Path, meta: dict[str, Any]) -> dict[str, Tensor]:
+def _read_critic_tensors(path: Path, meta: dict[str, Any]) -> tuple[str, dict[str, Tensor]]:
     """Read critics.safetensors, or else learner.safetensors; refuse a checkpoint with neither."""
     for name in ('critics.safetensors', 'learner.safetensors'):
         if name in meta['files']:
-            return read_tensors(path, name, meta)
+            return name, read_tensors(path, name, meta)
     raise CheckpointError(
         f'{path / "meta.json"}: field "config.reasoning.eval_action" is argmax_q, which reads '
         'the critics, but field "files" names neither critics.safetensors nor '

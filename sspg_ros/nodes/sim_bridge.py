@@ -366,7 +366,7 @@ class SimBridge(Node):
         """Publish the observation that waited for the learner."""
         assert self.held_since is not None
         self.learner_wait_s += time.perf_counter() - self.held_since
-        self.held_since = None
+        self.held_since = self.no_learner_since = None
         self.publish_observation()
 
     @_locked
