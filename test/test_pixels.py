@@ -434,14 +434,13 @@ def test_a_restarted_bag_trainer_still_finds_the_frames_a_split_file_names(tmp_p
     feed.save()
     again = BagFeed(_cfg(), tmp_path / 'run', log=lambda _: None)  # the trainer restarted
     assert again.ingest(second) == 2 and again.summary.missing_frames == 0
-    stored = again.learner.replay
-    assert len(stored) == 5
-    first.unlink()  # a predecessor removed before the restart: the record is counted, not fatal
+    assert len(again.learner.replay) == 5
+    # a predecessor removed before the restart: the record is counted, not fatal
     notes = []
     third = BagFeed(_cfg(), tmp_path / 'run3', log=notes.append)
-    assert third.ingest(_pixel_bag(bag / 'bag_0.mcap', frames[:4], ends=False)) == 3
+    assert third.ingest(first) == 3
     third.save()
-    (bag / 'bag_0.mcap').unlink()
+    first.unlink()
     third = BagFeed(_cfg(), tmp_path / 'run3', log=notes.append)
     assert third.ingest(second) == 1 and third.summary.missing_frames == 1
     assert any('bag_0.mcap' in n and 'not carried over' in n for n in notes)
