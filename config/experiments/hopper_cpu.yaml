@@ -1,13 +1,14 @@
-# Hopper-v5, CPU preset (SSPG-lite: 2 critics, critic UTD 1), SSPG against SAC on the same plumbing,
-# 5 seeds each, 100k env steps, 10 evaluation episodes every 1000 steps (the score of a run is the mean
-# over its last 10 evaluations). About 2.5 h per SSPG trial and 40 min per SAC trial on one core.
+# Hopper-v5, CPU preset (SSPG-lite: 2 critics, critic UTD 1), SSPG against SAC on the same plumbing and
+# SB3 SAC with its defaults (needs requirements-results.txt), 5 seeds each, 100k env steps, 10 evaluation
+# episodes every 1000 steps (the score of a run is the mean over its last 10 evaluations). About 2.5 h per
+# SSPG trial, 40 min per SAC trial and 30 min per SB3 trial on one core.
 #   .venv/bin/python -m sspg_ros.sweep config/experiments/hopper_cpu.yaml
 #   .venv/bin/python -m sspg_ros.report docs/results/sweeps/hopper_cpu --experiment config/experiments/hopper_cpu.yaml \
 #       --out docs/results/hopper_cpu
 name: hopper_cpu
 out: docs/results/sweeps/hopper_cpu   # finished trials' small files are committed (.gitignore keeps the rest local)
 grid:
-  agent: [sspg, sac]
+  agent: [sspg, sac, sb3_sac]
   task: Hopper-v5
   preset: config/cpu.yaml
   seed: [0, 1, 2, 3, 4]
