@@ -17,10 +17,13 @@ with ``rliable``):
   steps; a finished run that stopped early carries its last evaluation forward, a curve ends where
   its shortest unfinished run does) and **performance profiles**
   (the fraction of runs above each normalised score τ);
-- wall time per trial.
+- wall time per trial;
+- the **reasoning steps N̂** (``metrics.csv`` ``mean_steps``, the actor's running mean, spec §5.2) of
+  every run that logs it: its mean over the score window, and N̂ against env steps (mean across
+  seeds, with the seeds' range) for the agents that reason (N̂ ≠ 1 somewhere).
 
 Writes ``NAME.md`` (the tables), ``NAME_scores.csv`` (one row per run), ``NAME_aggregate.csv``,
-``NAME_curves.png`` and ``NAME_profiles.png``.
+``NAME_curves.png``, ``NAME_profiles.png`` and, where an agent reasons, ``NAME_steps.png``.
 """
 
 from __future__ import annotations
@@ -68,6 +71,8 @@ def read_runs(sweep: Path) -> list[dict[str, Any]]:
                        else float(rows[-1].get('wall_s') or 'nan')),
             'env_steps': np.array([int(float(r['env_steps'])) for r in rows]),
             'eval_return': np.array([float(r['eval_return']) for r in rows]),
+            # SB3's metrics have no N̂; SAC's is 1 throughout (one draw per decision)
+            'mean_steps': np.array([float(r.get('mean_steps') or 'nan') for r in rows]),
         })
     return runs
 
@@ -119,18 +124,19 @@ def report(sweep: Path, out: Path, last_steps: int | None = None,
         raise SystemExit(f'sspg_report: error: no trial with evaluations under {sweep}')
     for r in runs:
         r['score'] = final_score(r['env_steps'], r['eval_return'], last)
+        r['score_steps'] = final_score(r['env_steps'], r['mean_steps'], last)
         r['normalised'] = float(norm(r['task'], np.array(r['score'])))
     agents = sorted({r['agent'] for r in runs})
     tasks = sorted({r['task'] for r in runs})
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out.with_name(out.name + '_scores.csv'), 'w', newline='') as fh:
         w = csv.writer(fh)
-        w.writerow(['task', 'agent', 'seed', 'score', 'normalised', 'last_env_steps',
-                    'finished', 'wall_s'])
+        w.writerow(['task', 'agent', 'seed', 'score', 'normalised', 'mean_steps',
+                    'last_env_steps', 'finished', 'wall_s'])
         for r in sorted(runs, key=lambda r: (r['task'], r['agent'], r['seed'])):
             w.writerow([r['task'], r['agent'], r['seed'], f"{r['score']:.2f}",
-                        f"{r['normalised']:.4f}", int(r['env_steps'][-1]), r['finished'],
-                        f"{r['wall_s']:.0f}"])
+                        f"{r['normalised']:.4f}", _fmt(r['score_steps'], '.2f', ''),
+                        int(r['env_steps'][-1]), r['finished'], f"{r['wall_s']:.0f}"])
 
     def agg(scores: np.ndarray) -> np.ndarray:
         return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_mean(scores)])
@@ -164,9 +170,54 @@ def report(sweep: Path, out: Path, last_steps: int | None = None,
         w.writeheader()
         w.writerows(rows)
     _figures(runs, agents, tasks, norm, out)
+    _steps_figure(runs, tasks, out)
     _markdown(out, sweep, runs, rows, poi, last, exp is not None and bool(exp.normalise),
               experiment)
     return {'aggregate': rows, 'probability_of_improvement': poi}
+
+
+def _fmt(x: float, spec: str, missing: str = '–') -> str:
+    return missing if np.isnan(x) else format(x, spec)
+
+
+def _reasoners(runs: list[dict[str, Any]]) -> list[str]:
+    """Agents whose N̂ is logged and is not 1 throughout (SSPG; not SAC, not SB3)."""
+    return sorted({r['agent'] for r in runs
+                   if np.isfinite(r['mean_steps']).any()
+                   and np.nanmax(np.abs(r['mean_steps'] - 1.0)) > 0})
+
+
+def _steps_figure(runs: list[dict[str, Any]], tasks: list[str], out: Path) -> None:
+    """N̂ against env steps per reasoning agent: mean across seeds, the seeds' min–max band."""
+    agents = _reasoners(runs)
+    if not agents:
+        return
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.6), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        for agent in agents:
+            mine = [r for r in runs if r['agent'] == agent and r['task'] == task]
+            if not mine:
+                continue
+            grid = np.unique(np.concatenate([r['env_steps'] for r in mine]))
+            # a run contributes at the env steps it has reached (no carrying forward)
+            m = np.array([np.interp(grid, r['env_steps'], r['mean_steps'], right=np.nan)
+                          for r in mine])
+            ok = ~np.isnan(m).all(axis=0)
+            line, = ax.plot(grid[ok], np.nanmean(m[:, ok], axis=0),
+                            label=f'{agent} (n={len(mine)})')
+            ax.fill_between(grid[ok], np.nanmin(m[:, ok], axis=0), np.nanmax(m[:, ok], axis=0),
+                            color=line.get_color(), alpha=0.2)
+        ax.set_title(task)
+        ax.set_xlabel('env steps')
+        ax.set_ylabel('reasoning steps N̂')
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out.with_name(out.name + '_steps.png'), dpi=110)
+    plt.close(fig)
 
 
 def _curves(runs: list[dict[str, Any]], agent: str, tasks: list[str],
@@ -253,12 +304,16 @@ def _markdown(out: Path, sweep: Path, runs: list[dict[str, Any]], rows: list[dic
                   '|---|---|---|']
         lines += [f"| {p['tasks']} | {p['pair']} | {p['p']:.2f} "
                   f"[{p['low']:.2f}, {p['high']:.2f}] |" for p in poi]
-    lines += ['', '| run | score | last env step | finished | wall s |', '|---|---|---|---|---|']
+    lines += ['', f'| run | score | N̂ over the last {last} steps | last env step | finished '
+              '| wall s |', '|---|---|---|---|---|---|']
     for r in sorted(runs, key=lambda r: r['name']):
-        lines.append(f"| {r['name']} | {r['score']:.1f} | {int(r['env_steps'][-1])} | "
-                     f"{'yes' if r['finished'] else 'no'} | {r['wall_s']:.0f} |")
+        lines.append(f"| {r['name']} | {r['score']:.1f} | {_fmt(r['score_steps'], '.2f')} | "
+                     f"{int(r['env_steps'][-1])} | {'yes' if r['finished'] else 'no'} | "
+                     f"{r['wall_s']:.0f} |")
     lines += ['', f'![curves]({out.name}_curves.png)', '', f'![profiles]({out.name}_profiles.png)',
               '']
+    if _reasoners(runs):
+        lines[-1:] = ['', f'![reasoning steps]({out.name}_steps.png)', '']
     out.with_name(out.name + '.md').write_text('\n'.join(lines))
 
 

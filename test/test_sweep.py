@@ -117,7 +117,11 @@ def test_report_writes_tables_and_figures(sweeps, tmp_path):
         want = np.mean([float(x['eval_return']) for x in rows if int(x['env_steps']) > 1000])
         assert float(r['score']) == pytest.approx(want, abs=0.01)
         assert float(r['normalised']) == pytest.approx(want / 1000.0, abs=1e-4)
-    for png in ('tiny_curves.png', 'tiny_profiles.png'):
+        # N̂ over the same window: SSPG's running mean, 1 for SAC's single draw
+        steps = np.mean([float(x['mean_steps']) for x in rows if int(x['env_steps']) > 1000])
+        assert float(r['mean_steps']) == pytest.approx(steps, abs=0.01)
+        assert (steps == 1.0) == (r['agent'] == 'sac')
+    for png in ('tiny_curves.png', 'tiny_profiles.png', 'tiny_steps.png'):
         assert (tmp_path / png).stat().st_size > 5000
 
 
