@@ -29,11 +29,12 @@ Writes ``NAME.md`` (the tables), ``NAME_scores.csv`` (one row per run), ``NAME_a
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 from pathlib import Path
 import sys
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 from sspg_ros.sweep import DONE, load_experiment, TRIAL
@@ -102,12 +103,30 @@ def score_matrix(runs: list[dict[str, Any]], agent: str, tasks: list[str],
     return np.array([[values(by_task[t][s]) for t in tasks] for s in seeds])
 
 
+@contextlib.contextmanager
+def _seeded(seed: int) -> Iterator[None]:
+    """
+    Seed numpy's global generator for the block, then put its state back.
+
+    rliable 1.2's stratified bootstraps draw their resamples with ``np.random.choice`` (the global
+    generator) whatever ``random_state`` says, so without this an interval can move by one
+    bootstrap quantum from one run of the report to the next.
+    """
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
 def interval(score_dict: dict[str, Any], func: Callable, seed: int = 0) -> dict[str, tuple]:
-    """Point estimate and 95 % stratified-bootstrap interval per key (rliable)."""
+    """Point estimate and 95 % stratified-bootstrap interval per key (rliable), reproducibly."""
     from rliable import library as rly
 
-    point, ci = rly.get_interval_estimates(score_dict, func, reps=REPS,
-                                           random_state=np.random.RandomState(seed))
+    with _seeded(seed):
+        point, ci = rly.get_interval_estimates(score_dict, func, reps=REPS,
+                                               random_state=np.random.RandomState(seed))
     return {k: (np.asarray(point[k]), np.asarray(ci[k])) for k in point}
 
 
@@ -270,7 +289,8 @@ def _figures(runs: list[dict[str, Any]], agents: list[str], tasks: list[str], no
     lo = min(float(m.min()) for m in sd.values())
     hi = max(float(m.max()) for m in sd.values())
     taus = np.linspace(lo - 0.05 * abs(hi - lo), hi + 0.05 * abs(hi - lo), 101)
-    dist, cis = rly.create_performance_profile(sd, taus, reps=2000)
+    with _seeded(0):
+        dist, cis = rly.create_performance_profile(sd, taus, reps=2000)
     fig, ax = plt.subplots(figsize=(5, 3.6))
     for a in sd:
         ax.plot(taus, dist[a], label=a)

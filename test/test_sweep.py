@@ -146,6 +146,20 @@ def test_iqm_and_its_interval_against_a_hand_computed_case():
     lo, hi = np.percentile(boot, [2.5, 97.5])
     assert float(p) == pytest.approx(iqm(scores))
     assert ci[0] == pytest.approx(lo, abs=0.06) and ci[1] == pytest.approx(hi, abs=0.06)
+    # the same interval again, whatever numpy's global generator did in between (rliable draws
+    # from it), and the global generator is left as it was
+    np.random.seed(123)
+    before = np.random.get_state()
+    _, ci2 = interval({'a': scores}, metrics.aggregate_iqm)['a']
+    assert np.array_equal(ci, ci2)
+    after = np.random.get_state()
+    assert np.array_equal(before[1], after[1]) and before[2] == after[2]
+    x, y = scores[:, :1], scores[:, 1:2] - 0.5
+    pois = []
+    for draws in (0, 7):
+        np.random.rand(draws)
+        pois.append(interval({'x,y': (x, y)}, metrics.probability_of_improvement)['x,y'][1])
+    assert np.array_equal(*pois)
 
 
 def test_experiment_errors_name_the_key(tmp_path):
