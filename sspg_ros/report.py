@@ -18,9 +18,9 @@ with ``rliable``):
   its shortest unfinished run does) and **performance profiles**
   (the fraction of runs above each normalised score τ);
 - wall time per trial;
-- the **reasoning steps N̂** (``metrics.csv`` ``mean_steps``, the actor's running mean, spec §5.2) of
-  every run that logs it: its mean over the score window, and N̂ against env steps (mean across
-  seeds, with the seeds' range) for the agents that reason (N̂ ≠ 1 somewhere).
+- the **reasoning steps N̂** (``metrics.csv`` ``mean_steps``, the actor's running mean, spec
+  §5.2) of every run that logs it: its mean over the score window, and N̂ against env steps
+  (mean across seeds, with the seeds' range) for the agents that reason (N̂ ≠ 1 somewhere).
 
 Writes ``NAME.md`` (the tables), ``NAME_scores.csv`` (one row per run), ``NAME_aggregate.csv``,
 ``NAME_curves.png``, ``NAME_profiles.png`` and, where an agent reasons, ``NAME_steps.png``.
