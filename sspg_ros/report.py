@@ -206,6 +206,15 @@ def _reasoners(runs: list[dict[str, Any]]) -> list[str]:
                    and np.nanmax(np.abs(r['mean_steps'] - 1.0)) > 0})
 
 
+def _save(fig: Any, out: Path, what: str) -> None:
+    """Write a figure as ``NAME_<what>.png`` beside the tables and free it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(out.with_name(f'{out.name}_{what}.png'), dpi=110)
+    plt.close(fig)
+
+
 def _steps_figure(runs: list[dict[str, Any]], tasks: list[str], out: Path) -> None:
     """N̂ against env steps per reasoning agent: mean across seeds, the seeds' min–max band."""
     agents = _reasoners(runs)
@@ -234,9 +243,7 @@ def _steps_figure(runs: list[dict[str, Any]], tasks: list[str], out: Path) -> No
         ax.set_xlabel('env steps')
         ax.set_ylabel('reasoning steps N̂')
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out.with_name(out.name + '_steps.png'), dpi=110)
-    plt.close(fig)
+    _save(fig, out, 'steps')
 
 
 def _curves(runs: list[dict[str, Any]], agent: str, tasks: list[str],
@@ -280,9 +287,7 @@ def _figures(runs: list[dict[str, Any]], agents: list[str], tasks: list[str], no
         ax.set_ylabel('IQM evaluation return' + (' (normalised)' if norm(task, np.ones(1))[0]
                                                  != 1 else ''))
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out.with_name(out.name + '_curves.png'), dpi=110)
-    plt.close(fig)
+    _save(fig, out, 'curves')
 
     sd = {a: score_matrix(runs, a, tasks, lambda r: r['normalised']) for a in agents}
     sd = {a: m for a, m in sd.items() if m.size}
@@ -298,9 +303,7 @@ def _figures(runs: list[dict[str, Any]], agents: list[str], tasks: list[str], no
     ax.set_xlabel('normalised score τ')
     ax.set_ylabel('fraction of runs with score > τ')
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out.with_name(out.name + '_profiles.png'), dpi=110)
-    plt.close(fig)
+    _save(fig, out, 'profiles')
 
 
 def _markdown(out: Path, sweep: Path, runs: list[dict[str, Any]], rows: list[dict[str, Any]],
