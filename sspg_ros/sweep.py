@@ -14,7 +14,10 @@ Rerunning the same file continues the sweep: a finished trial (``OUT/<trial>/don
 run again, and an unfinished one resumes from its own checkpoint, exactly as a rerun of the CLI
 would (a bit-for-bit resume, ``test/test_checkpoint.py``). Nothing depends on Ray's own
 experiment state, so a sweep killed at any moment, the driver included, continues from the files.
-``agent: sb3_sac`` runs the SB3 reference (``sspg_ros.baselines.sb3_sac``, needs
+``reuse: OTHER.yaml`` lets a shorter experiment take finished runs of a longer one instead of
+training them again: a trial whose config equals a finished trial's there in all but its length is
+that trial's first ``steps`` env steps (``reuse_prefix``; ``done.json`` names the source in
+``prefix_of``). ``agent: sb3_sac`` runs the SB3 reference (``sspg_ros.baselines.sb3_sac``, needs
 ``requirements-results.txt``); SB3 has no resumable state here, so a killed SB3 trial starts over.
 
 Only this module imports Ray; the core and the nodes never do. ``python -m sspg_ros.report OUT``
@@ -41,7 +44,7 @@ from sspg_ros.config import agent_config, Config, ConfigError, load_config, read
 AGENTS = ('sspg', 'sac', 'flow_sac', 'sb3_sac')
 EXPERIMENT_KEYS = {
     'name', 'out', 'grid', 'steps', 'stop_at_return', 'overrides', 'score', 'normalise',
-    'compare', 'max_concurrent',
+    'compare', 'max_concurrent', 'reuse',
 }
 GRID_KEYS = {'agent', 'task', 'preset', 'seed', 'variant'}
 DONE = 'done.json'
@@ -85,6 +88,7 @@ class Experiment:
     score_last_steps: int = 10_000
     normalise: dict[str, tuple[float, float]] = field(default_factory=dict)
     compare: tuple[str, str] | None = None
+    reuse: Path | None = None
 
 
 def _as_list(where: str, value: Any) -> list[Any]:
@@ -143,6 +147,10 @@ def load_experiment(path: str | Path, out: str | Path | None = None) -> Experime
     labels = {t.label for t in trials}
     if compare is not None and (len(compare) != 2 or any(c not in labels for c in compare)):
         raise ConfigError(f'{path}: compare: expected two of {sorted(labels)}, got {compare!r}')
+    reuse = data.get('reuse')
+    if reuse is not None and not Path(reuse).is_file():
+        raise ConfigError(f'{path}: reuse {reuse!r} is not an experiment file (paths are '
+                          f'relative to the directory the sweep runs in)')
     return Experiment(
         name=str(data['name']),
         out=Path(out or data.get('out') or f'runs/sweeps/{data["name"]}'),
@@ -151,6 +159,7 @@ def load_experiment(path: str | Path, out: str | Path | None = None) -> Experime
         score_last_steps=int(score.get('last_steps', 10_000)),
         normalise=norm,
         compare=tuple(compare) if compare else None,
+        reuse=Path(reuse) if reuse is not None else None,
     )
 
 
@@ -201,10 +210,58 @@ def run_trial(trial: Trial, out: Path) -> dict[str, Any]:
         wall = trainer.state.wall_s
     result = {'trial': trial.name, 'agent': trial.label, 'task': trial.task,
               'seed': trial.seed, 'wall_s': wall, 'finished_at': time.time()}
+    _write_done(done, result)
+    return result
+
+
+def _same_run(a: Trial, b: Trial) -> bool:
+    """Whether two trials train the same run but for its length (and so share a prefix)."""
+    if 'sb3_sac' in (a.agent, b.agent):
+        return False  # SB3's run is not ours to vouch for
+    return (trial_config(a).replace('train', total_steps=0)
+            == trial_config(b).replace('train', total_steps=0))
+
+
+def reuse_prefix(trial: Trial, out: Path, source: Experiment) -> dict[str, Any] | None:
+    """
+    Finish ``trial`` from a longer finished trial of ``source`` that trains the same run.
+
+    A run's first N env steps do not depend on how long it goes on (``train.total_steps`` is a
+    resumable change: ``Trainer`` saves before the last reset, and extending a run continues it
+    bit for bit, ``test/test_checkpoint.py``). So when ``source`` holds a finished trial whose
+    config equals this one's in all but its length, this trial's ``metrics.csv`` is that trial's
+    rows up to ``trial.steps``, and it need not run. Needs an evaluation row at exactly
+    ``trial.steps`` (the row a shorter run would end on); returns None where none matches.
+    """
+    for other in source.trials:
+        src = source.out / other.name
+        if (other.steps < trial.steps or not (src / DONE).exists()
+                or not _same_run(trial, other)):
+            continue
+        with open(src / 'metrics.csv', newline='') as fh:
+            lines = fh.read().splitlines()
+        header = lines[0].split(',')
+        col = header.index('env_steps')
+        rows = [ln for ln in lines[1:] if int(float(ln.split(',')[col])) <= trial.steps]
+        if not rows or int(float(rows[-1].split(',')[col])) != trial.steps:
+            continue
+        run_dir = out / trial.name
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / TRIAL).write_text(json.dumps(dataclasses.asdict(trial), indent=1) + '\n')
+        (run_dir / 'metrics.csv').write_text('\n'.join([lines[0], *rows]) + '\n')
+        wall = float(rows[-1].split(',')[header.index('wall_s')])
+        result = {'trial': trial.name, 'agent': trial.label, 'task': trial.task,
+                  'seed': trial.seed, 'wall_s': wall, 'finished_at': time.time(),
+                  'prefix_of': str(src)}
+        _write_done(run_dir / DONE, result)
+        return result
+    return None
+
+
+def _write_done(done: Path, result: dict[str, Any]) -> None:
     tmp = done.with_suffix('.tmp')
     tmp.write_text(json.dumps(result, indent=1) + '\n')
     os.replace(tmp, done)
-    return result
 
 
 def _tune_trial(config: dict[str, Any]) -> None:
@@ -221,6 +278,13 @@ def run_sweep(exp: Experiment, address: str | None = None,
     """Run every unfinished trial (whose name matches ``only``) on Ray Tune; count failures."""
     trials = [t for t in exp.trials if only is None or fnmatch.fnmatch(t.name, only)]
     todo = [t for t in trials if not (exp.out / t.name / DONE).exists()]
+    if exp.reuse is not None and todo:
+        source = load_experiment(exp.reuse)
+        reused = [t for t in todo if reuse_prefix(t, exp.out, source) is not None]
+        for t in reused:
+            print(f'sweep {exp.name}: {t.name}: the first {t.steps} env steps of a finished '
+                  f'trial of {source.name} (the same run), not run again', flush=True)
+        todo = [t for t in todo if t not in reused]
     print(f'sweep {exp.name}: {len(trials)} trials, {len(trials) - len(todo)} finished, '
           f'{len(todo)} to run, into {exp.out}', flush=True)
     if not todo:

@@ -125,6 +125,39 @@ def test_report_writes_tables_and_figures(sweeps, tmp_path):
         assert (tmp_path / png).stat().st_size > 5000
 
 
+def test_a_shorter_sweep_of_the_same_runs_takes_their_prefix(sweeps, tmp_path):
+    import dataclasses
+    import json
+
+    from sspg_ros.sweep import load_experiment, reuse_prefix, trial_config
+    from sspg_ros.training import Trainer
+
+    exp, whole, *_ = sweeps
+    source = tmp_path / 'tiny_source.yaml'
+    source.write_text(exp.read_text() + f'out: {whole}\n')
+    short = tmp_path / 'short.yaml'
+    short.write_text(EXPERIMENT.replace('name: tiny', 'name: short')
+                     .replace('steps: 1500', 'steps: 1000') + f'reuse: {source}\n')
+    out = tmp_path / 'short'
+    log = _finish(_sweep(short, out))
+    assert '2 finished, 0 to run' in log and log.count('not run again') == 2, log
+    # the reused prefix is what a 1000-step run of that config writes
+    trial = next(t for t in load_experiment(short, out).trials if t.agent == 'sspg')
+    real = tmp_path / 'real'
+    Trainer(trial_config(trial), real, log=lambda _: None).run(progress=False)
+    got = _rows(out / trial.name / 'metrics.csv')
+    assert len(got) == 1000 // 250 and got == _rows(real / 'metrics.csv')
+    done = json.loads((out / trial.name / 'done.json').read_text())
+    assert done['prefix_of'].endswith(trial.name) and done['agent'] == 'sspg'
+    # no reuse for another config, nor for a length with no evaluation row to end on
+    src = load_experiment(source)
+    chains = {**trial.overrides, 'reasoning': {'max_steps': 4}}
+    other = dataclasses.replace(trial, overrides=chains)
+    assert reuse_prefix(other, tmp_path / 'x', src) is None
+    assert reuse_prefix(dataclasses.replace(trial, steps=1100), tmp_path / 'x', src) is None
+    assert not (tmp_path / 'x').exists()
+
+
 def test_iqm_and_its_interval_against_a_hand_computed_case():
     from sspg_ros.report import interval, iqm
     from rliable import metrics
