@@ -222,16 +222,16 @@ def _same_run(a: Trial, b: Trial) -> bool:
             == trial_config(b).replace('train', total_steps=0))
 
 
-def reuse_prefix(trial: Trial, out: Path, source: Experiment) -> dict[str, Any] | None:
+def prefix_source(trial: Trial, source: Experiment) -> tuple[Path, list[str]] | None:
     """
-    Finish ``trial`` from a longer finished trial of ``source`` that trains the same run.
+    Find a longer finished trial of ``source`` that trains the same run as ``trial``.
 
     A run's first N env steps do not depend on how long it goes on (``train.total_steps`` is a
     resumable change: ``Trainer`` saves before the last reset, and extending a run continues it
     bit for bit, ``test/test_checkpoint.py``). So when ``source`` holds a finished trial whose
     config equals this one's in all but its length, this trial's ``metrics.csv`` is that trial's
-    rows up to ``trial.steps``, and it need not run. Needs an evaluation row at exactly
-    ``trial.steps`` (the row a shorter run would end on); returns None where none matches.
+    rows up to ``trial.steps``. Needs an evaluation row at exactly ``trial.steps`` (the row a
+    shorter run would end on). Returns (the trial's directory, the header and those rows).
     """
     for other in source.trials:
         src = source.out / other.name
@@ -240,22 +240,29 @@ def reuse_prefix(trial: Trial, out: Path, source: Experiment) -> dict[str, Any] 
             continue
         with open(src / 'metrics.csv', newline='') as fh:
             lines = fh.read().splitlines()
-        header = lines[0].split(',')
-        col = header.index('env_steps')
+        col = lines[0].split(',').index('env_steps')
         rows = [ln for ln in lines[1:] if int(float(ln.split(',')[col])) <= trial.steps]
-        if not rows or int(float(rows[-1].split(',')[col])) != trial.steps:
-            continue
-        run_dir = out / trial.name
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / TRIAL).write_text(json.dumps(dataclasses.asdict(trial), indent=1) + '\n')
-        (run_dir / 'metrics.csv').write_text('\n'.join([lines[0], *rows]) + '\n')
-        wall = float(rows[-1].split(',')[header.index('wall_s')])
-        result = {'trial': trial.name, 'agent': trial.label, 'task': trial.task,
-                  'seed': trial.seed, 'wall_s': wall, 'finished_at': time.time(),
-                  'prefix_of': str(src)}
-        _write_done(run_dir / DONE, result)
-        return result
+        if rows and int(float(rows[-1].split(',')[col])) == trial.steps:
+            return src, [lines[0], *rows]
     return None
+
+
+def reuse_prefix(trial: Trial, out: Path, source: Experiment) -> dict[str, Any] | None:
+    """Finish ``trial`` from ``prefix_source``'s run, if there is one; return its done.json."""
+    found = prefix_source(trial, source)
+    if found is None:
+        return None
+    src, lines = found
+    run_dir = out / trial.name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / TRIAL).write_text(json.dumps(dataclasses.asdict(trial), indent=1) + '\n')
+    (run_dir / 'metrics.csv').write_text('\n'.join(lines) + '\n')
+    wall = float(lines[-1].split(',')[lines[0].split(',').index('wall_s')])
+    result = {'trial': trial.name, 'agent': trial.label, 'task': trial.task,
+              'seed': trial.seed, 'wall_s': wall, 'finished_at': time.time(),
+              'prefix_of': str(src)}
+    _write_done(run_dir / DONE, result)
+    return result
 
 
 def _write_done(done: Path, result: dict[str, Any]) -> None:
@@ -335,11 +342,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f'sspg_sweep: error: {e}', file=sys.stderr)
         return 2
     if args.list:
+        source = load_experiment(exp.reuse) if exp.reuse is not None else None
         for t in exp.trials:
             d = exp.out / t.name
             # an SB3 trial keeps no sspg_ros checkpoint: its metrics say it started
             started = (d / 'checkpoint' / 'meta.json').exists() or (d / 'metrics.csv').exists()
             state = 'finished' if (d / DONE).exists() else 'started' if started else 'not started'
+            found = (prefix_source(t, source) if source is not None and state != 'finished'
+                     else None)
+            if found is not None:
+                state = f'reusable (the first {t.steps} env steps of {found[0]})'
             print(f'{t.name}: {state}')
         return 0
     return 1 if run_sweep(exp, args.address, args.max_concurrent, args.only) else 0

@@ -139,6 +139,9 @@ def test_a_shorter_sweep_of_the_same_runs_takes_their_prefix(sweeps, tmp_path):
     short.write_text(EXPERIMENT.replace('name: tiny', 'name: short')
                      .replace('steps: 1500', 'steps: 1000') + f'reuse: {source}\n')
     out = tmp_path / 'short'
+    listed = subprocess.run([sys.executable, '-m', 'sspg_ros.sweep', str(short), '--out', str(out),
+                             '--list'], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert listed.stdout.count(': reusable (the first 1000 env steps of') == 2, listed.stdout
     log = _finish(_sweep(short, out))
     assert '2 finished, 0 to run' in log and log.count('not run again') == 2, log
     # the reused prefix is what a 1000-step run of that config writes
