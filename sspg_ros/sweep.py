@@ -226,21 +226,24 @@ def prefix_source(trial: Trial, source: Experiment) -> tuple[Path, list[str]] | 
     """
     Find a longer finished trial of ``source`` that trains the same run as ``trial``.
 
-    A run's first N env steps do not depend on how long it goes on (``train.total_steps`` is a
-    resumable change: ``Trainer`` saves before the last reset, and extending a run continues it
-    bit for bit, ``test/test_checkpoint.py``). So when ``source`` holds a finished trial whose
-    config equals this one's in all but its length, this trial's ``metrics.csv`` is that trial's
-    rows up to ``trial.steps``. Needs an evaluation row at exactly ``trial.steps`` (the row a
-    shorter run would end on). Returns (the trial's directory, the header and those rows).
+    A run's first N env steps do not depend on how long it goes on: ``Trainer.run`` reads
+    ``train.total_steps`` only to stop, to skip the reset after the last episode and to add a
+    final evaluation row when the last step is not an evaluation step, so its rows up to N are
+    those a run of N steps writes (``test/test_sweep.py`` checks one against a real run). So when
+    ``source`` holds a finished trial whose config equals this one's in all but its length, this
+    trial's ``metrics.csv`` is that trial's rows up to ``trial.steps``; it needs an evaluation row
+    at exactly ``trial.steps``, the row a shorter run would end on. The source's trials live
+    under its own ``out`` key. Returns (the trial's directory, the header and those rows, each
+    line with its own line ending).
     """
     for other in source.trials:
         src = source.out / other.name
-        if (other.steps < trial.steps or not (src / DONE).exists()
+        if (not (src / DONE).exists() or not (src / 'metrics.csv').exists()
                 or not _same_run(trial, other)):
             continue
         with open(src / 'metrics.csv', newline='') as fh:
-            lines = fh.read().splitlines()
-        col = lines[0].split(',').index('env_steps')
+            lines = fh.read().splitlines(keepends=True)
+        col = lines[0].rstrip('\r\n').split(',').index('env_steps')
         rows = [ln for ln in lines[1:] if int(float(ln.split(',')[col])) <= trial.steps]
         if rows and int(float(rows[-1].split(',')[col])) == trial.steps:
             return src, [lines[0], *rows]
@@ -256,8 +259,11 @@ def reuse_prefix(trial: Trial, out: Path, source: Experiment) -> dict[str, Any] 
     run_dir = out / trial.name
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / TRIAL).write_text(json.dumps(dataclasses.asdict(trial), indent=1) + '\n')
-    (run_dir / 'metrics.csv').write_text('\n'.join(lines) + '\n')
-    wall = float(lines[-1].split(',')[lines[0].split(',').index('wall_s')])
+    with open(run_dir / 'metrics.csv', 'w', newline='') as fh:
+        fh.write(''.join(lines))
+    header = lines[0].rstrip('\r\n').split(',')
+    # the wall time the source run took to get here: what this trial would have cost
+    wall = float(lines[-1].rstrip('\r\n').split(',')[header.index('wall_s')])
     result = {'trial': trial.name, 'agent': trial.label, 'task': trial.task,
               'seed': trial.seed, 'wall_s': wall, 'finished_at': time.time(),
               'prefix_of': str(src)}
@@ -280,13 +286,17 @@ def _tune_trial(config: dict[str, Any]) -> None:
     tune.report({'wall_s': result['wall_s']})
 
 
-def run_sweep(exp: Experiment, address: str | None = None,
-              max_concurrent: int | None = None, only: str | None = None) -> int:
-    """Run every unfinished trial (whose name matches ``only``) on Ray Tune; count failures."""
+def run_sweep(exp: Experiment, address: str | None = None, max_concurrent: int | None = None,
+              only: str | None = None, source: Experiment | None = None) -> int:
+    """
+    Run every unfinished trial (whose name matches ``only``) on Ray Tune; count failures.
+
+    ``source``: the parsed ``exp.reuse`` experiment (read here when not given).
+    """
     trials = [t for t in exp.trials if only is None or fnmatch.fnmatch(t.name, only)]
     todo = [t for t in trials if not (exp.out / t.name / DONE).exists()]
     if exp.reuse is not None and todo:
-        source = load_experiment(exp.reuse)
+        source = source or load_experiment(exp.reuse)
         reused = [t for t in todo if reuse_prefix(t, exp.out, source) is not None]
         for t in reused:
             print(f'sweep {exp.name}: {t.name}: the first {t.steps} env steps of a finished '
@@ -338,11 +348,11 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         exp = load_experiment(args.experiment, args.out)
+        source = load_experiment(exp.reuse) if exp.reuse is not None else None
     except ConfigError as e:
         print(f'sspg_sweep: error: {e}', file=sys.stderr)
         return 2
     if args.list:
-        source = load_experiment(exp.reuse) if exp.reuse is not None else None
         for t in exp.trials:
             d = exp.out / t.name
             # an SB3 trial keeps no sspg_ros checkpoint: its metrics say it started
@@ -354,7 +364,7 @@ def main(argv: list[str] | None = None) -> int:
                 state = f'reusable (the first {t.steps} env steps of {found[0]})'
             print(f'{t.name}: {state}')
         return 0
-    return 1 if run_sweep(exp, args.address, args.max_concurrent, args.only) else 0
+    return 1 if run_sweep(exp, args.address, args.max_concurrent, args.only, source) else 0
 
 
 if __name__ == '__main__':

@@ -150,6 +150,8 @@ def test_a_shorter_sweep_of_the_same_runs_takes_their_prefix(sweeps, tmp_path):
     Trainer(trial_config(trial), real, log=lambda _: None).run(progress=False)
     got = _rows(out / trial.name / 'metrics.csv')
     assert len(got) == 1000 // 250 and got == _rows(real / 'metrics.csv')
+    source_bytes = (whole / trial.name / 'metrics.csv').read_bytes()
+    assert source_bytes.startswith((out / trial.name / 'metrics.csv').read_bytes())
     done = json.loads((out / trial.name / 'done.json').read_text())
     assert done['prefix_of'].endswith(trial.name) and done['agent'] == 'sspg'
     # no reuse for another config, nor for a length with no evaluation row to end on
@@ -211,4 +213,7 @@ def test_experiment_errors_name_the_key(tmp_path):
         load_experiment(bad)
     bad.write_text('name: x\nsteps: 10\ngrid: {task: Hopper-v5, preset: nope.yaml}\n')
     with pytest.raises(ConfigError, match="grid.preset 'nope.yaml' is not a file"):
+        load_experiment(bad)
+    bad.write_text('name: x\nsteps: 10\ngrid: {task: Hopper-v5}\nreuse: nope.yaml\n')
+    with pytest.raises(ConfigError, match="reuse 'nope.yaml' is not an experiment file"):
         load_experiment(bad)
