@@ -208,10 +208,7 @@ def run_trial(trial: Trial, out: Path) -> dict[str, Any]:
         trainer = Trainer(trial_config(trial), run_dir, log=lambda _: None)
         trainer.run(progress=False)
         wall = trainer.state.wall_s
-    result = {'trial': trial.name, 'agent': trial.label, 'task': trial.task,
-              'seed': trial.seed, 'wall_s': wall, 'finished_at': time.time()}
-    _write_done(done, result)
-    return result
+    return _write_done(run_dir, trial, wall)
 
 
 def _same_run(a: Trial, b: Trial) -> bool:
@@ -264,17 +261,17 @@ def reuse_prefix(trial: Trial, out: Path, source: Experiment) -> dict[str, Any] 
     header = lines[0].rstrip('\r\n').split(',')
     # the wall time the source run took to get here: what this trial would have cost
     wall = float(lines[-1].rstrip('\r\n').split(',')[header.index('wall_s')])
+    return _write_done(run_dir, trial, wall, prefix_of=str(src))
+
+
+def _write_done(run_dir: Path, trial: Trial, wall: float, **extra: Any) -> dict[str, Any]:
+    """Mark a trial finished: write ``done.json`` atomically; return what it holds."""
     result = {'trial': trial.name, 'agent': trial.label, 'task': trial.task,
-              'seed': trial.seed, 'wall_s': wall, 'finished_at': time.time(),
-              'prefix_of': str(src)}
-    _write_done(run_dir / DONE, result)
-    return result
-
-
-def _write_done(done: Path, result: dict[str, Any]) -> None:
-    tmp = done.with_suffix('.tmp')
+              'seed': trial.seed, 'wall_s': wall, 'finished_at': time.time(), **extra}
+    tmp = run_dir / (DONE + '.tmp')
     tmp.write_text(json.dumps(result, indent=1) + '\n')
-    os.replace(tmp, done)
+    os.replace(tmp, run_dir / DONE)
+    return result
 
 
 def _tune_trial(config: dict[str, Any]) -> None:
