@@ -28,3 +28,7 @@ train:
   eval_every: 250
   eval_episodes: 20
   checkpoint_every: 1000
+  # One intra-op thread: these networks are tiny (widths 32 and 256, batch 128), so a second thread only
+  # adds synchronisation, and beside another process on this 2-core machine it made a 128x256 @ 256x256
+  # matmul 27x slower (2.85 ms against 0.107 ms) and flow SAC run at ~3 env steps/s.
+  torch_threads: 1
