@@ -7,9 +7,12 @@ too: its stochastic policy, not its mean), and writes a scatter plot (paper Figu
 goal-assignment frequencies, and the quantised transition matrix of SSPG's BT-policy (paper App.
 F.1, Figure 12): 1000 beliefs drawn uniformly within 0.2 of each goal; entry (i, j) is the mean
 over the beliefs near goal i of the total BT density of the beliefs near goal j, normalised per
-row. Flow SAC trains for ``--flow-steps`` env steps (the paper: 1M)::
+row. Flow SAC trains for ``--flow-steps`` env steps (the paper: 1M; docs/results.md says why ours
+is shorter); ``--readouts`` appends a read-out of every flow SAC checkpoint (goal shares and mean
+distance of 400 sampled actions) to a CSV as training passes it::
 
-    .venv/bin/python scripts/bandit_figure.py --goals 2 3 4 --flow-steps 1000000 --out docs/figures
+    .venv/bin/python scripts/bandit_figure.py --goals 2 3 4 --flow-steps 250000 \
+        --readouts docs/results/bandit_flow_sac_steps.csv
 """
 
 import argparse
@@ -20,9 +23,40 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 from sspg_ros.config import agent_config, load_config
+from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.core.distributions import tanh_gaussian_log_prob
+from sspg_ros.envs.bandit import PositionalBandit
 from sspg_ros.training import Trainer
 import torch
+
+READOUT_HEADER = 'goals,env_steps,shares,min_share,mean_distance,maxent_distance\n'
+
+
+def read_out(checkpoint: Path, n: int = 400) -> str:
+    """One CSV row for a bandit checkpoint: goal shares and mean distance of n sampled actions."""
+    actor, meta = load_actor(checkpoint)
+    env = PositionalBandit.from_id(meta['_spec'].task)
+    actions = np.array([actor.act(np.zeros(1), 'eval')[0] for _ in range(n)])
+    share = np.bincount(env.nearest_goal(actions), minlength=len(env.goals)) / n
+    alpha = meta['_config'].agent.init_alpha
+    return (f'{len(env.goals)},{meta["env_steps"]},{"/".join(f"{x:.3f}" for x in share)},'
+            f'{share.min():.3f},{-env.reward(actions).mean():.3f},'
+            f'{env.maxent_mean_distance(alpha):.3f}\n')
+
+
+def record_readouts(trainer: Trainer, csv: Path) -> None:
+    """Make ``trainer`` append ``read_out`` of each checkpoint it writes to ``csv``."""
+    save = trainer.save
+
+    def save_and_read_out() -> Path:
+        path = save()
+        if not csv.exists():
+            csv.write_text(READOUT_HEADER)
+        with csv.open('a') as f:  # a fresh actor from the files: training's RNGs stay untouched
+            f.write(read_out(path))
+        return path
+
+    trainer.save = save_and_read_out
 
 
 def transition_matrix(agent, env, n: int = 1000, radius: float = 0.2, seed: int = 0):
@@ -52,7 +86,8 @@ def transition_matrix(agent, env, n: int = 1000, radius: float = 0.2, seed: int 
 
 
 def sample_actions(algo: str, goals: int, seed: int, out: Path, n: int = 400,
-                   alpha: float | None = None, steps: int | None = None):
+                   alpha: float | None = None, steps: int | None = None,
+                   readouts: Path | None = None):
     """Train one agent (α from config/bandit.yaml unless given); return (env, actions, agent)."""
     cfg = load_config('config/bandit.yaml')
     cfg = cfg.replace('train', env=f'bandit-{goals}goal-2d', seed=seed)
@@ -67,6 +102,8 @@ def sample_actions(algo: str, goals: int, seed: int, out: Path, n: int = 400,
     run_dir = (out / f'{algo}_{goals}goal_seed{seed}'
                / f'alpha{cfg.agent.init_alpha:g}_steps{cfg.train.total_steps}')
     trainer = Trainer(cfg, run_dir, resume=steps is not None, log=lambda s: None)
+    if readouts is not None:
+        record_readouts(trainer, readouts)
     trainer.run(progress=False)
     actions = np.array([trainer.agent.actor.act(np.zeros(1), 'eval')[0] for _ in range(n)])
     return trainer.env, actions, trainer.agent
@@ -85,6 +122,8 @@ def main() -> None:
     p.add_argument('--steps', type=int, default=None,
                    help='env steps of SSPG and SAC (default: config/bandit.yaml: 1000)')
     p.add_argument('--suffix', default='', help='appended to the output file names')
+    p.add_argument('--readouts', type=Path, default=None,
+                   help='CSV to append a read-out of every flow SAC checkpoint to')
     args = p.parse_args()
     agents = ('sspg', 'sac') + (('flow_sac',) if args.flow_steps else ())
     args.out.mkdir(parents=True, exist_ok=True)
@@ -97,7 +136,8 @@ def main() -> None:
         for c, algo in enumerate(agents):
             env, actions, agent = sample_actions(
                 algo, goals, args.seed, args.runs,
-                steps=args.flow_steps if algo == 'flow_sac' else args.steps)
+                steps=args.flow_steps if algo == 'flow_sac' else args.steps,
+                readouts=args.readouts if algo == 'flow_sac' else None)
             if algo == 'sspg':
                 matrices.append((goals, transition_matrix(agent, env, seed=args.seed)))
             freq = np.bincount(env.nearest_goal(actions), minlength=goals) / len(actions)
