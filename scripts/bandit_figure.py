@@ -46,14 +46,16 @@ def read_out(checkpoint: Path, n: int = 400) -> str:
 
 def record_readouts(trainer: Trainer, csv: Path) -> None:
     """Make ``trainer`` append ``read_out`` of each checkpoint it writes to ``csv``."""
-    save = trainer.save
+    save, last = trainer.save, [-1]
 
     def save_and_read_out() -> Path:
         path = save()
-        if not csv.exists():
-            csv.write_text(READOUT_HEADER)
-        with csv.open('a') as f:  # a fresh actor from the files: training's RNGs stay untouched
-            f.write(read_out(path))
+        if trainer.state.env_steps != last[0]:  # the final save repeats the last periodic one
+            if not csv.exists():
+                csv.write_text(READOUT_HEADER)
+            with csv.open('a') as f:  # a fresh actor from the files: training's RNGs untouched
+                f.write(read_out(path))
+            last[0] = trainer.state.env_steps
         return path
 
     trainer.save = save_and_read_out

@@ -62,3 +62,21 @@ def test_plot_curves_draws_groups_and_names_an_empty_one(tmp_path):
          '--out', str(tmp_path / 'x.png')], cwd=ROOT, capture_output=True, text=True, timeout=120,
     )
     assert out.returncode != 0 and "group 'SAC'" in out.stderr
+
+
+def test_bandit_figure_reads_out_every_flow_sac_checkpoint(tmp_path):
+    # the command behind docs/figures/bandit_* and docs/results/bandit_flow_sac_steps.csv, short
+    csv = tmp_path / 'steps.csv'
+    _run(['scripts/bandit_figure.py', '--goals', '2', '--steps', '100', '--flow-steps', '2000',
+          '--runs', str(tmp_path / 'runs'), '--out', str(tmp_path), '--readouts', str(csv)])
+    rows = [r.split(',') for r in csv.read_text().splitlines()]
+    assert rows[0] == ['goals', 'env_steps', 'shares', 'min_share', 'mean_distance',
+                       'maxent_distance']
+    assert [r[1] for r in rows[1:]] == ['1000', '2000']  # one row per checkpoint, no repeat
+    for r in rows[1:]:
+        shares = [float(x) for x in r[2].split('/')]
+        assert r[0] == '2' and len(shares) == 2 and abs(sum(shares) - 1) < 0.01
+        assert float(r[3]) == min(shares) and 0 < float(r[4]) < 1.5
+    freq = (tmp_path / 'bandit_frequencies.csv').read_text().splitlines()
+    assert [line.split(',')[1] for line in freq[1:]] == ['sspg', 'sac', 'flow_sac']
+    assert (tmp_path / 'bandit_scatter.png').stat().st_size > 1000
