@@ -45,17 +45,19 @@ def read_out(checkpoint: Path, n: int = 400) -> str:
 
 
 def record_readouts(trainer: Trainer, csv: Path) -> None:
-    """Make ``trainer`` append ``read_out`` of each checkpoint it writes to ``csv``."""
-    save, last = trainer.save, [-1]
+    """Make ``trainer`` append ``read_out`` of each checkpoint it writes to ``csv``, once each."""
+    save = trainer.save
+    goals = len(PositionalBandit.from_id(trainer.cfg.train.env).goals)
 
     def save_and_read_out() -> Path:
         path = save()
-        if trainer.state.env_steps != last[0]:  # the final save repeats the last periodic one
-            if not csv.exists():
-                csv.write_text(READOUT_HEADER)
+        if not csv.exists():
+            csv.write_text(READOUT_HEADER)
+        done = {tuple(line.split(',')[:2]) for line in csv.read_text().splitlines()[1:]}
+        # a finished run's rerun, or its final save, writes the last checkpoint again: read once
+        if (str(goals), str(trainer.state.env_steps)) not in done:
             with csv.open('a') as f:  # a fresh actor from the files: training's RNGs untouched
                 f.write(read_out(path))
-            last[0] = trainer.state.env_steps
         return path
 
     trainer.save = save_and_read_out

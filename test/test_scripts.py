@@ -67,9 +67,13 @@ def test_plot_curves_draws_groups_and_names_an_empty_one(tmp_path):
 def test_bandit_figure_reads_out_every_flow_sac_checkpoint(tmp_path):
     # the command behind docs/figures/bandit_* and docs/results/bandit_flow_sac_steps.csv, short
     csv = tmp_path / 'steps.csv'
-    _run(['scripts/bandit_figure.py', '--goals', '2', '--steps', '100', '--flow-steps', '2000',
-          '--runs', str(tmp_path / 'runs'), '--out', str(tmp_path), '--readouts', str(csv)])
-    rows = [r.split(',') for r in csv.read_text().splitlines()]
+    args = ['scripts/bandit_figure.py', '--goals', '2', '--steps', '100', '--flow-steps', '2000',
+            '--runs', str(tmp_path / 'runs'), '--out', str(tmp_path), '--readouts', str(csv)]
+    _run(args)
+    first = csv.read_text()
+    _run(args)  # the runs have finished: the rerun reuses them and reads nothing out again
+    assert csv.read_text() == first
+    rows = [r.split(',') for r in first.splitlines()]
     assert rows[0] == ['goals', 'env_steps', 'shares', 'min_share', 'mean_distance',
                        'maxent_distance']
     assert [r[1] for r in rows[1:]] == ['1000', '2000']  # one row per checkpoint, no repeat
