@@ -29,35 +29,42 @@ from sspg_ros.envs.bandit import PositionalBandit
 from sspg_ros.training import Trainer
 import torch
 
-READOUT_HEADER = 'goals,env_steps,shares,min_share,mean_distance,maxent_distance\n'
+READOUT_HEADER = ('goals,seed,total_steps,env_steps,shares,min_share,mean_distance,'
+                  'maxent_distance\n')
 
 
 def read_out(checkpoint: Path, n: int = 400) -> str:
     """One CSV row for a bandit checkpoint: goal shares and mean distance of n sampled actions."""
     actor, meta = load_actor(checkpoint)
+    cfg = meta['_config']
     env = PositionalBandit.from_id(meta['_spec'].task)
     actions = np.array([actor.act(np.zeros(1), 'eval')[0] for _ in range(n)])
     share = np.bincount(env.nearest_goal(actions), minlength=len(env.goals)) / n
-    alpha = meta['_config'].agent.init_alpha
-    return (f'{len(env.goals)},{meta["env_steps"]},{"/".join(f"{x:.3f}" for x in share)},'
-            f'{share.min():.3f},{-env.reward(actions).mean():.3f},'
-            f'{env.maxent_mean_distance(alpha):.3f}\n')
+    return (f'{len(env.goals)},{cfg.train.seed},{cfg.train.total_steps},{meta["env_steps"]},'
+            f'{"/".join(f"{x:.3f}" for x in share)},{share.min():.3f},'
+            f'{-env.reward(actions).mean():.3f},'
+            f'{env.maxent_mean_distance(cfg.agent.init_alpha):.3f}\n')
 
 
 def record_readouts(trainer: Trainer, csv: Path) -> None:
     """Make ``trainer`` append ``read_out`` of each checkpoint it writes to ``csv``, once each."""
-    save = trainer.save
-    goals = len(PositionalBandit.from_id(trainer.cfg.train.env).goals)
+    save, t = trainer.save, trainer.cfg.train
+    run = (str(len(PositionalBandit.from_id(t.env).goals)), str(t.seed), str(t.total_steps))
 
     def save_and_read_out() -> Path:
         path = save()
-        if not csv.exists():
-            csv.write_text(READOUT_HEADER)
-        done = {tuple(line.split(',')[:2]) for line in csv.read_text().splitlines()[1:]}
+        try:  # runs in parallel may share one file: one of them writes the header
+            with csv.open('x') as f:
+                f.write(READOUT_HEADER)
+        except FileExistsError:
+            pass
+        done = {tuple(line.split(',')[:4]) for line in csv.read_text().splitlines()[1:]}
         # a finished run's rerun, or its final save, writes the last checkpoint again: read once
-        if (str(goals), str(trainer.state.env_steps)) not in done:
-            with csv.open('a') as f:  # a fresh actor from the files: training's RNGs untouched
-                f.write(read_out(path))
+        if (*run, str(trainer.state.env_steps)) not in done:
+            with torch.random.fork_rng():  # building the read-out's actor draws from torch's RNG
+                row = read_out(path)
+            with csv.open('a') as f:
+                f.write(row)
         return path
 
     trainer.save = save_and_read_out

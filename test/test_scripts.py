@@ -67,20 +67,23 @@ def test_plot_curves_draws_groups_and_names_an_empty_one(tmp_path):
 def test_bandit_figure_reads_out_every_flow_sac_checkpoint(tmp_path):
     # the command behind docs/figures/bandit_* and docs/results/bandit_flow_sac_steps.csv, short
     csv = tmp_path / 'steps.csv'
-    args = ['scripts/bandit_figure.py', '--goals', '2', '--steps', '100', '--flow-steps', '2000',
-            '--runs', str(tmp_path / 'runs'), '--out', str(tmp_path), '--readouts', str(csv)]
-    _run(args)
+    args = ['scripts/bandit_figure.py', '--goals', '2', '--steps', '100', '--flow-steps', '2000']
+    _run([*args, '--runs', str(tmp_path / 'runs'), '--out', str(tmp_path), '--readouts', str(csv)])
     first = csv.read_text()
-    _run(args)  # the runs have finished: the rerun reuses them and reads nothing out again
-    assert csv.read_text() == first
+    _run([*args, '--runs', str(tmp_path / 'runs'), '--out', str(tmp_path), '--readouts', str(csv)])
+    assert csv.read_text() == first  # the runs have finished: reused, nothing read out again
     rows = [r.split(',') for r in first.splitlines()]
-    assert rows[0] == ['goals', 'env_steps', 'shares', 'min_share', 'mean_distance',
-                       'maxent_distance']
-    assert [r[1] for r in rows[1:]] == ['1000', '2000']  # one row per checkpoint, no repeat
-    for r in rows[1:]:
-        shares = [float(x) for x in r[2].split('/')]
-        assert r[0] == '2' and len(shares) == 2 and abs(sum(shares) - 1) < 0.01
-        assert float(r[3]) == min(shares) and 0 < float(r[4]) < 1.5
-    freq = (tmp_path / 'bandit_frequencies.csv').read_text().splitlines()
-    assert [line.split(',')[1] for line in freq[1:]] == ['sspg', 'sac', 'flow_sac']
+    assert rows[0] == ['goals', 'seed', 'total_steps', 'env_steps', 'shares', 'min_share',
+                       'mean_distance', 'maxent_distance']
+    assert [r[:4] for r in rows[1:]] == [['2', '0', '2000', '1000'], ['2', '0', '2000', '2000']]
+    for r in rows[1:]:  # one row per checkpoint, the final save's repeat not read again
+        shares = [float(x) for x in r[4].split('/')]
+        assert len(shares) == 2 and abs(sum(shares) - 1) < 0.01 and float(r[5]) == min(shares)
+        assert r[7] == '0.193'  # the MaxEnt optimum's distance at alpha 0.1, 2 goals
+    freq = (tmp_path / 'bandit_frequencies.csv').read_text()
+    assert [line.split(',')[1] for line in freq.splitlines()[1:]] == ['sspg', 'sac', 'flow_sac']
     assert (tmp_path / 'bandit_scatter.png').stat().st_size > 1000
+    # reading out leaves training alone: the same runs without --readouts sample the same actions
+    plain = tmp_path / 'plain'
+    _run([*args, '--runs', str(plain / 'runs'), '--out', str(plain)])
+    assert (plain / 'bandit_frequencies.csv').read_text() == freq
