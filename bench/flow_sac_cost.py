@@ -9,7 +9,8 @@ this VM's speed hits all alike:
 
 - ``flow_sac``: the training CLI's loop without evaluation or checkpoints, ``config/bandit.yaml``
   with ``--agent flow_sac`` on ``bandit-3goal-2d``: ``Actor.act`` (one flow draw), ``env.step``,
-  ``Learner.add`` and ``Learner.update`` (one critic step, one actor step, Polyak).
+  ``Learner.add`` and ``Learner.update`` (one critic step, one actor step, Polyak), on a replay
+  prefilled with seeded random transitions (``bench/train_cost.py``'s loop).
 - ``floor``: the same shapes as bare PyTorch: a 1→256→256→4 policy network and two 256-wide
   2-layer transform networks (no masks), a 3→32→32→1 critic and its target; per env step one
   draw on 1 row, the target draw on B rows without gradient, the critic forward, backward and
@@ -36,38 +37,19 @@ from typing import Callable
 
 import numpy as np
 from sspg_ros.config import agent_config, load_config
-from sspg_ros.core.learner import Learner
 from sspg_ros.envs import make_env
 import torch
 from torch import nn
+from train_cost import SSPGLoop
 
 TASK = 'bandit-3goal-2d'
 
 
 def flow_sac_case(seed: int) -> Callable[[int], None]:
-    """Return run(n): n env steps of the flow SAC training loop (warmed past learning_starts)."""
+    """Return run(n): n env steps of the flow SAC training loop (``train_cost.SSPGLoop``)."""
     cfg = agent_config(load_config('config/bandit.yaml'), 'flow_sac')
     cfg = cfg.replace('train', env=TASK, seed=seed)
-    env = make_env(TASK, None, cfg)
-    learner = Learner(cfg, env.spec)
-    actor = learner.actor
-    obs = env.reset(seed=seed)
-
-    def run(n: int) -> None:
-        nonlocal obs
-        for _ in range(n):
-            action, _ = actor.act(obs, 'explore')
-            next_obs, reward, term, trunc = env.step(action)
-            learner.add(obs, action, reward, next_obs, term, trunc)
-            learner.update()
-            obs = env.reset() if term or trunc else next_obs
-
-    for _ in range(cfg.train.learning_starts):  # fill the replay past learning_starts
-        a = actor.random_action(learner.rng)
-        next_obs, reward, term, trunc = env.step(a)
-        learner.add(obs, a, reward, next_obs, term, trunc)
-        obs = env.reset()
-    return run
+    return SSPGLoop(cfg, make_env(TASK, None, cfg), seed).run
 
 
 def mlp(n_in: int, n_out: int, width: int) -> nn.Sequential:
