@@ -9,6 +9,7 @@ from sspg_ros.config import load_config
 from sspg_ros.core.checkpoint import CheckpointError, load_actor
 from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.training import Trainer
+import torch
 
 
 def _cfg(steps=60, **train):
@@ -34,19 +35,27 @@ def trained(tmp_path_factory):
 
 
 def test_policy_round_trip_gives_identical_actions(trained, tmp_path):
+    """The loaded policy acts as the trainer's own actor that was saved: weights, memories, N̂, rng."""
     trainer, ckpt = trained
     actor, meta = load_actor(ckpt)
     assert meta['spec']['task'] == 'bandit-3goal-2d' and meta['steps']['mean'] > 0
     assert meta['env_steps'] == 60
-    ours = trainer.agent.actor
-    # restore the saved actor state into a second copy and compare decisions
-    twin, _ = load_actor(ckpt)
-    obs = np.zeros(1)
-    for _ in range(5):
-        a1, i1 = actor.act(obs, 'eval')
-        a2, i2 = twin.act(obs, 'eval')
-        assert np.array_equal(a1, a2) and i1 == i2
+    ours = trainer.agent.actor  # the in-memory actor the run ended with and saved last
     assert ours.spec == actor.spec
+    mine, theirs = ours.policy.state_dict(), actor.policy.state_dict()
+    assert mine.keys() == theirs.keys()
+    assert all(torch.equal(mine[k], theirs[k]) for k in mine), 'policy weights differ'
+    for mode in ('explore', 'eval'):
+        assert torch.equal(ours.memory[mode], actor.memory[mode]), f'{mode} memory differs'
+    assert ours.steps.state() == actor.steps.state()
+    # same observations in the same order: identical actions and decision statistics
+    observations = np.random.default_rng(5).normal(size=(6, 1))
+    for mode in ('eval', 'explore'):
+        for obs in observations:
+            a1, i1 = ours.act(obs, mode)
+            a2, i2 = actor.act(obs, mode)
+            assert np.array_equal(a1, a2) and i1 == i2, (mode, obs, a1, a2)
+    assert ours.steps.state() == actor.steps.state()
 
 
 def test_policy_loads_without_learner_files(trained, tmp_path):

@@ -215,18 +215,36 @@ def test_trainer_and_recorder_replace_absurd_start_up_values(
     assert recorder.alive()
 
 
-def test_throttled_logging_takes_two_severities_from_one_caller(domain):
-    """One Throttle logs warnings and errors (rclpy refuses a call site changing severity)."""
+def test_throttled_logging_takes_two_severities_from_one_caller(domain, probe):
+    """
+    One Throttle logs warnings, errors and infos, each at its own severity, once per period.
+
+    rclpy refuses a call site that changes severity; the messages are read back from /rosout.
+    """
+    from rcl_interfaces.msg import Log
     from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sspg_ros.ros.common import Throttle
 
+    rosout_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)  # rcl's /rosout QoS
+    logs = probe.subscribe(Log, '/rosout', rosout_qos)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain)
     try:
         node = Node('throttle_check', context=context)
-        warn = Throttle(node)
-        for kind, level in (('a', 'warn'), ('b', 'error'), ('c', 'info'), ('d', 'warn')):
-            warn(kind, f'problem {kind}', level)
+        warn = Throttle(node, period_s=3600.0)
+        calls = (('a', 'warn'), ('b', 'error'), ('c', 'info'), ('a', 'error'), ('d', 'warn'))
+        for i, (kind, level) in enumerate(calls):
+            warn(kind, f'problem {kind} {i}', level)  # the second 'a' is within the period
+
+        def ours():
+            return [(m.msg, m.level) for m in logs if m.name == 'throttle_check']
+
+        probe.wait_for(lambda: any(msg == 'problem d 4' for msg, _ in ours()), 60,
+                       'the last throttled message on /rosout')
+        assert ours() == [('problem a 0', Log.WARN), ('problem b 1', Log.ERROR),
+                          ('problem c 2', Log.INFO), ('problem d 4', Log.WARN)]
         node.destroy_node()
     finally:
         context.try_shutdown()

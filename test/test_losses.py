@@ -7,6 +7,7 @@ from sspg_ros.config import Config
 from sspg_ros.core.agent import Agent, rollout
 from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.losses import critic_loss, penalised_value, td_target, uncertainty
+from sspg_ros.core.networks import LOG_STD_MAX, LOG_STD_MIN
 import torch
 
 
@@ -59,12 +60,40 @@ def test_frozen_steps_carry_no_parameter_gradient():
     assert any(gr is not None and torch.count_nonzero(gr) > 0 for gr in grads)
 
 
+def _reference_policy(policy, x):
+    """Compute the BT-policy's forward pass from its state dict, sharing no code with it."""
+    sd = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+    w = [sd[f'body.weight.{i}'][0] for i in range(len(policy.body.weight))]
+    b = [sd[f'body.bias.{i}'][0, 0] for i in range(len(policy.body.bias))]
+    h = torch.relu(x @ w[0] + b[0])
+    for i in range(len(policy.body.ln_gamma)):
+        mean = h.mean(-1, keepdim=True)
+        var = h.var(-1, unbiased=False, keepdim=True)
+        z = (h - mean) / torch.sqrt(var + policy.body.eps)
+        z = z * sd[f'body.ln_gamma.{i}'][0, 0] + sd[f'body.ln_beta.{i}'][0, 0]
+        z = torch.relu(z @ w[1 + 2 * i] + b[1 + 2 * i])
+        h = z @ w[2 + 2 * i] + b[2 + 2 * i] + h
+    mu, raw = (h @ w[-1] + b[-1]).chunk(2, dim=-1)
+    return mu, LOG_STD_MIN + 0.5 * (torch.tanh(raw) + 1.0) * (LOG_STD_MAX - LOG_STD_MIN)
+
+
 def test_live_and_frozen_passes_compute_identical_values():
+    """Both passes equal a forward pass written out by hand, also after the weights move."""
     agent = _agent(2)
-    x = torch.randn(4, 7, generator=torch.Generator().manual_seed(3))
-    live = agent.policy(x)
-    frozen = agent.policy(x, detached=True)
-    assert all(torch.equal(a, b) for a, b in zip(live, frozen))
+    policy = agent.policy
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(4, 7, generator=g)
+    for _ in range(2):  # at init, then after an in-place change of every weight (an Adam step)
+        want = _reference_policy(policy, x)
+        live = policy(x)
+        frozen = policy(x, detached=True)
+        for name, got in (('live', live), ('frozen', frozen)):
+            assert all(torch.allclose(a, e, atol=1e-5) for a, e in zip(got, want)), name
+        assert all(torch.equal(a, b) for a, b in zip(live, frozen))
+        assert live[0].requires_grad and not frozen[0].requires_grad
+        with torch.no_grad():
+            for p in policy.parameters():
+                p.add_(0.1 * torch.randn(p.shape, generator=g))
 
 
 def test_spectral_projection_bounds_the_norm():
