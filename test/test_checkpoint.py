@@ -35,7 +35,7 @@ def trained(tmp_path_factory):
 
 
 def test_policy_round_trip_gives_identical_actions(trained, tmp_path):
-    """The loaded policy acts as the trainer's own actor that was saved: weights, memories, N̂, rng."""
+    """The loaded policy acts as the in-memory actor that was saved: weights, memories, N̂, rng."""
     trainer, ckpt = trained
     actor, meta = load_actor(ckpt)
     assert meta['spec']['task'] == 'bandit-3goal-2d' and meta['steps']['mean'] > 0
