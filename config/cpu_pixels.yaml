@@ -5,6 +5,8 @@
 # here, bench/pixels.py), 30k agent steps (60k frames), a replay of 100k frames, 5 evaluation
 # episodes every 2500 agent steps, a checkpoint every 2500, one torch thread. The algorithm, the
 # networks and the schedule are the paper preset's (see its comments).
+# The pixel run of docs/results.md predates agent.adam_eps here: it was trained with Adam ε 1e-7
+# (config.py's default); add `adam_eps: 1.0e-7` under agent to repeat it exactly.
 agent:
   algo: sspg
   num_critics: 2
@@ -18,6 +20,7 @@ agent:
   actor_chain_init: replay_action
   actor_grad_clip: 0
   batch_size: 64
+  adam_eps: 1.0e-8        # the DMC code's (torch's default); config.py's 1e-7 is the MuJoCo code's (Keras)
   n_step: 3
   alpha_loss: alpha
   target_entropy_anneal: 100000

@@ -14,6 +14,7 @@ agent:
   polyak: 0.99
   actor_chain_init: replay_action
   batch_size: 256
+  adam_eps: 1.0e-8        # the DMC code's (torch's default); config.py's 1e-7 is the MuJoCo code's (Keras)
 reasoning:
   eval_action: argmax_q
 network:

@@ -15,8 +15,8 @@
 #   (spec §8, §13), 10 episodes every 5000 agent steps (10,000 frames).
 # Not copied (spec §10 #12, #13): the code explores with a fixed 4-step chain and updates N̂ during
 # evaluation and the random phase; here acting is adaptive and only exploration decisions move N̂.
-# The critic loss keeps the ½ of the MuJoCo code (the DMC code has none; Adam makes that a no-op
-# but for its ε).
+# The critic loss keeps the ½ of the MuJoCo code (the DMC code has none; under Adam the ½ only
+# doubles the critics' and the encoder's effective ε: 2e-8 against the code's 1e-8).
 agent:
   algo: sspg
   num_critics: 2
@@ -30,6 +30,7 @@ agent:
   actor_chain_init: replay_action
   actor_grad_clip: 0
   batch_size: 256
+  adam_eps: 1.0e-8        # the DMC code's (torch's default); config.py's 1e-7 is the MuJoCo code's (Keras)
   n_step: 3
   alpha_loss: alpha
   target_entropy_anneal: 100000

@@ -142,7 +142,10 @@ class AgentConfig:
     alpha_beta1: float = 0.9
     """Adam β1 of log α (code; the paper says 0.5, spec §10 #2)."""
     adam_eps: float = 1e-7
-    """Adam ε (Keras default)."""
+    """
+    Adam ε of every optimiser: Keras's default, the TF MuJoCo code's. The DMC presets set torch's
+    1e-8, the PyTorch DMC code's (docs/design.md); a checkpoint without the field has 1e-7.
+    """
     init_alpha: float = 1.0
     """Initial temperature α."""
     learn_alpha: bool = True

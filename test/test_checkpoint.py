@@ -8,6 +8,7 @@ import pytest
 from sspg_ros.config import load_config
 from sspg_ros.core.checkpoint import CheckpointError, load_actor
 from sspg_ros.core.contracts import EnvSpec
+from sspg_ros.core.learner import Learner
 from sspg_ros.training import Trainer
 import torch
 
@@ -117,6 +118,27 @@ def test_resume_with_other_settings_is_refused(tmp_path):
     other = _cfg(steps=40).replace('agent', init_alpha=0.5)
     with pytest.raises(CheckpointError, match='agent.init_alpha'):
         Trainer(other, tmp_path, resume=True, log=lambda s: None)
+
+
+def test_checkpoint_without_adam_eps_loads_and_resumes_with_the_keras_default(trained, tmp_path):
+    """A checkpoint from before agent.adam_eps was set per preset keeps the 1e-7 it used."""
+    _, ckpt = trained
+    old = tmp_path / 'old'
+    shutil.copytree(ckpt, old)
+    meta = json.loads((old / 'meta.json').read_text())
+    del meta['config']['agent']['adam_eps']  # meta.json is not hashed: the files still verify
+    (old / 'meta.json').write_text(json.dumps(meta))
+    actor, _ = load_actor(old)
+    assert actor.cfg.agent.adam_eps == 1e-7
+    learner, _ = Learner.resume(old, _cfg())
+    opts = (learner.agent.actor_opt, learner.agent.critic_opt, learner.agent.alpha_opt)
+    assert {g['eps'] for opt in opts for g in opt.param_groups} == {1e-7}
+    with pytest.raises(CheckpointError, match='agent.adam_eps'):
+        Learner.resume(old, _cfg().replace('agent', adam_eps=1e-8))
+    # the presets of the PyTorch DMC code use torch's ε, those of the TF MuJoCo code Keras's
+    for preset, eps in (('paper_dmc', 1e-8), ('paper_dmc_pixels', 1e-8), ('cpu_pixels', 1e-8),
+                        ('paper_mujoco', 1e-7), ('cpu', 1e-7), ('bandit', 1e-7)):
+        assert load_config(f'config/{preset}.yaml').agent.adam_eps == eps, preset
 
 
 def test_shipped_dm_control_checkpoint_balances_the_cartpole():
