@@ -1,16 +1,41 @@
 """Closed loop: sim_bridge and policy_node (``ros2 launch sspg_ros closed_loop.launch.py``)."""
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
+from sspg_ros.errors import SspgError
+from sspg_ros.shipped import policy_for
+
+
+def pair(context):
+    """Start the pair only if the policy fits env's task; otherwise say why and start nothing."""
+    env = LaunchConfiguration('env').perform(context)
+    try:
+        checkpoint = str(policy_for(env, LaunchConfiguration('checkpoint').perform(context)))
+    except SspgError as e:  # launch prints the reason and exits non-zero
+        raise RuntimeError(f'closed_loop.launch.py refused env:={env}: {e}') from None
+    # either node's exit ends the loop: the other one would wait forever
+    return [
+        Node(
+            package='sspg_ros', executable='sim_bridge', name='sim_bridge',
+            parameters=[{'env': env}],
+            on_exit=Shutdown(reason='sim_bridge exited'),
+        ),
+        Node(
+            package='sspg_ros', executable='policy_node', name='policy_node',
+            parameters=[{
+                'max_steps': ParameterValue(LaunchConfiguration('max_steps'), value_type=int),
+                'checkpoint': checkpoint,
+            }],
+            on_exit=Shutdown(reason='policy_node exited'),
+        ),
+    ]
 
 
 def generate_launch_description():
-    """sim_bridge on env, policy_node with max_steps and checkpoint."""
-    env = LaunchConfiguration('env')
-    max_steps = LaunchConfiguration('max_steps')
+    """sim_bridge on env, policy_node with max_steps and a checkpoint for env's task."""
     return LaunchDescription(
         [
             DeclareLaunchArgument(
@@ -23,23 +48,9 @@ def generate_launch_description():
             ),
             DeclareLaunchArgument(
                 'checkpoint', default_value='',
-                description="policy checkpoint directory for env's task; empty: the shipped "
-                'Hopper-v5 policy',
+                description="policy checkpoint directory for env's task; empty: the policy "
+                'shipped for env (Hopper-v5, InvertedPendulum-v5, dmc:cartpole-balance)',
             ),
-            Node(
-                package='sspg_ros',
-                executable='sim_bridge',
-                name='sim_bridge',
-                parameters=[{'env': env}],
-            ),
-            Node(
-                package='sspg_ros',
-                executable='policy_node',
-                name='policy_node',
-                parameters=[{
-                    'max_steps': ParameterValue(max_steps, value_type=int),
-                    'checkpoint': LaunchConfiguration('checkpoint'),
-                }],
-            ),
+            OpaqueFunction(function=pair),
         ]
     )

@@ -7,14 +7,16 @@ learns from the live ``transition`` topic with the CPU preset and reports its pr
 updates the earlier transitions earned, so the update-to-data ratio is the configured one however
 fast either side is. policy_node (exploration memory, N̂ updated; the first ``random_steps``
 actions uniform, as the CLI's warm-up) swaps in every announced policy's weights between ticks.
-The recorder keeps the durable record, split every ``split_s`` seconds.
+The recorder keeps the durable record, split every ``split_s`` seconds. The loop is all four or
+nothing: when any node exits (sim_bridge failing at start-up, the recorder killed), launch shuts
+the others down and says which one it was, so learning never goes on without a durable record.
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
@@ -67,6 +69,7 @@ def generate_launch_description():
             ),
             Node(
                 package='sspg_ros', executable='recorder', name='recorder',
+                on_exit=Shutdown(reason='recorder exited: the online loop stops'),
                 parameters=[{
                     'output': [arg('bags'), '/run'],
                     'max_bag_duration_s': ParameterValue(arg('split_s'), value_type=float),
@@ -74,6 +77,7 @@ def generate_launch_description():
             ),
             Node(
                 package='sspg_ros', executable='trainer_node', name='trainer_node',
+                on_exit=Shutdown(reason='trainer_node exited: the online loop stops'),
                 parameters=[{
                     'live': True, 'out': arg('out'), 'config': preset,
                     'seed': ParameterValue(arg('seed'), value_type=int),
@@ -82,6 +86,7 @@ def generate_launch_description():
             ),
             Node(
                 package='sspg_ros', executable='policy_node', name='policy_node',
+                on_exit=Shutdown(reason='policy_node exited: the online loop stops'),
                 parameters=[{
                     'mode': 'explore', 'checkpoint': arg('checkpoint'),
                     'random_steps': ParameterValue(arg('random_steps'), value_type=int),
@@ -89,6 +94,7 @@ def generate_launch_description():
             ),
             Node(
                 package='sspg_ros', executable='sim_bridge', name='sim_bridge',
+                on_exit=Shutdown(reason='sim_bridge exited: the online loop stops'),
                 parameters=[{
                     'env': arg('env'), 'wait_for_subscribers': 2,
                     'seed': ParameterValue(arg('seed'), value_type=int),

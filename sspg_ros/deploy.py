@@ -11,7 +11,6 @@ from collections import Counter, deque
 import dataclasses
 from dataclasses import dataclass
 import math
-import os
 from pathlib import Path
 import threading
 import time
@@ -20,9 +19,7 @@ from typing import Sequence
 import numpy as np
 from sspg_ros.data.transition import parse_tag
 from sspg_ros.errors import SspgError
-
-DEFAULT_CHECKPOINT = 'hopper_sspg_lite'  # matches sim_bridge's default env, Hopper-v5
-
+from sspg_ros.shipped import shipped_checkpoint
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 
@@ -139,27 +136,8 @@ class DecisionStats:
 
 
 def default_checkpoint() -> Path:
-    """
-    Return the checkpoint shipped in the package share directory.
-
-    Falls back to the source tree when the package is not installed.
-    """
-    try:
-        from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
-
-        try:
-            return (
-                Path(get_package_share_directory('sspg_ros')) / 'checkpoints' / DEFAULT_CHECKPOINT
-            )
-        except (PackageNotFoundError, ValueError, KeyError, OSError):
-            pass
-    except ImportError:
-        pass
-    return (
-        Path(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        / 'checkpoints'
-        / DEFAULT_CHECKPOINT
-    )
+    """Return the policy shipped for sim_bridge's default task (share/sspg_ros/checkpoints)."""
+    return shipped_checkpoint()
 
 
 # ----- pixel observations (spec §8) over ROS: sensor_msgs/Image frames, stacked by the node -----

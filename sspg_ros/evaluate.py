@@ -29,7 +29,7 @@ from sspg_ros.core.pixels import FrameStack
 from sspg_ros.data.bag.reader import BagError, read_transitions
 from sspg_ros.data.bag_feed import spec_from_environment
 from sspg_ros.data.transition import Transition
-from sspg_ros.errors import SspgError
+from sspg_ros.errors import output_dir, SspgError
 import torch
 
 
@@ -180,7 +180,7 @@ def evaluate_bags(
     actions = results[first][1]
     q = critic_values(checkpoint, eps)
     g = [discounted_returns(ep, gamma) for ep in eps]
-    out.mkdir(parents=True, exist_ok=True)
+    output_dir(out, '--out')
     plots = _plots(out, {k: v[0] for k, v in results.items()}, eps, actions, q, g)
     lines = [
         '# Offline evaluation by replay',
@@ -247,6 +247,17 @@ def parse_budget(text: str) -> int | None:
     return n
 
 
+def count(text: str) -> int:
+    """Parse a count >= 0 (argparse type)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a whole number') from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f'{text!r}: must be >= 0')
+    return n
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``ros2 run sspg_ros evaluate`` and ``sspg_evaluate``."""
     ap = argparse.ArgumentParser(prog='evaluate', description=__doc__.split('\n')[1])
@@ -257,10 +268,12 @@ def main(argv: list[str] | None = None) -> int:
         '--budgets', nargs='+', type=parse_budget, default=[None, 1, 4, 8],
         help="reasoning budgets: 'adaptive' and/or max step counts (default: adaptive 1 4 8)",
     )
-    ap.add_argument('--max-episodes', type=int, default=0, help='0: every logged episode')
+    ap.add_argument('--max-episodes', type=count, default=0, help='0: every logged episode')
     args = ap.parse_args([a for a in (argv if argv is not None else sys.argv[1:])
                           if a != '--ros-args'])
     try:
+        if args.out.exists() and not args.out.is_dir():  # before minutes of replay, not after
+            output_dir(args.out, '--out')
         report = evaluate_bags(args.bag, args.checkpoint, args.out, args.budgets,
                                args.max_episodes)
     except SspgError as e:

@@ -18,31 +18,18 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 import rclpy
 from rclpy.duration import Duration
-from rclpy.logging import get_logger
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
 from sspg_ros.data.bag import rosbag2
 from sspg_ros.data.bag.rosbag2 import BagFormatError
+from sspg_ros.errors import SspgError, UsageError
 from sspg_ros.ros.common import (
+    check_qos_overrides,
     declare_described,
     descriptor,
     message_class,
     qos_profile,
     run_node,
 )
-import yaml
-
-
-def _qos(channel_metadata: dict[str, str]) -> QoSProfile:
-    try:
-        offered = yaml.safe_load(channel_metadata.get('offered_qos_profiles', '')) or []
-    except yaml.YAMLError:
-        offered = []
-    reliable = all(p.get('reliability', 'reliable') in ('reliable', 1) for p in offered)
-    latched = bool(offered) and all(
-        p.get('durability') in ('transient_local', 1) for p in offered
-    )
-    return qos_profile(1000, reliable, latched)
 
 
 class Player(Node):
@@ -50,6 +37,7 @@ class Player(Node):
 
     def __init__(self) -> None:
         super().__init__('player')
+        check_qos_overrides(self)
         p = functools.partial(declare_described, self)  # bad start-up values: logged, defaults
         bag = p('bag', '', descriptor('bag directory or .mcap file', read_only=True)).value
         topics = [t for t in p('topics', [''], descriptor(
@@ -61,11 +49,13 @@ class Player(Node):
             'before playing, wait up to this long for a subscriber on each topic named in '
             "'topics' (0: do not wait)", read_only=True, float_range=(0.0, 3600.0))).value
         if not bag:
-            raise ValueError('parameter bag is empty: name a bag directory or .mcap file')
-        self.files = rosbag2.bag_files(bag)
+            raise UsageError("parameter bag='': name a bag directory or .mcap file")
+        # what trainer_node refuses, refused the same way, before anything is published
+        self.files = rosbag2.finished_files(bag)
         self.topics = set(topics)
         self.pubs: dict[str, object] = {}
         self.sent = 0
+        self.exit_code = 0
         self.timer = self.create_timer(0.05, self.start)
 
     def _make_publishers(self) -> None:
@@ -74,15 +64,16 @@ class Player(Node):
             with open(f, 'rb') as fh:
                 summary = make_reader(fh).get_summary()
             if summary is None:
-                raise ValueError(f'{f}: no MCAP summary (run sspg_bag_recover on the bag)')
+                raise BagFormatError(f'{f}: no MCAP summary (run sspg_bag_recover on the bag)')
             for ch in summary.channels.values():
                 if ch.topic in self.pubs or (self.topics and ch.topic not in self.topics):
                     continue
                 schema = summary.schemas.get(ch.schema_id)
                 if schema is None:
                     continue
+                reliable, latched = rosbag2.offered_qos(ch.metadata)
                 self.pubs[ch.topic] = self.create_publisher(
-                    message_class(schema.name), ch.topic, _qos(ch.metadata)
+                    message_class(schema.name), ch.topic, qos_profile(1000, reliable, latched)
                 )
         deadline = time.monotonic() + self.wait
         for topic in sorted(self.topics):
@@ -101,7 +92,8 @@ class Player(Node):
         self.timer.cancel()
         try:
             self._play()
-        except (ValueError, OSError, McapError) as e:
+        except (SspgError, OSError, McapError, ImportError, AttributeError) as e:
+            self.exit_code = 1  # a bag that broke under the reader after the checks
             self.get_logger().error(f'playback stopped: {e}')
         rclpy.try_shutdown()
 
@@ -120,11 +112,12 @@ class Player(Node):
                         if t0_log is None:
                             t0_log, t0_wall = msg.log_time, time.monotonic()
                         due = t0_wall + (msg.log_time - t0_log) / 1e9 / self.rate
-                        delay = due - time.monotonic()
-                        if delay > 0:
-                            time.sleep(delay)
+                        while rclpy.ok() and (delay := due - time.monotonic()) > 0:
+                            time.sleep(min(delay, 0.05))  # a signal ends playback at once
                     pub.publish(msg.data)
                     self.sent += 1
+        if not rclpy.ok():  # stopped by a signal: nothing to wait for
+            return
         for pub in self.pubs.values():
             pub.wait_for_all_acked(Duration(seconds=10))
         self.get_logger().info(f'played {self.sent} messages from {len(self.files)} file(s)')
@@ -132,11 +125,7 @@ class Player(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run sspg_ros player``."""
-    try:
-        return run_node(Player, args)
-    except (ValueError, BagFormatError) as e:
-        get_logger('player').error(str(e))
-        return 2
+    return run_node(Player, args)
 
 
 if __name__ == '__main__':

@@ -23,10 +23,10 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Image
+from sspg_ros import shipped
 from sspg_ros.core.actor import Actor
 from sspg_ros.core.checkpoint import CheckpointError, load_actor
 from sspg_ros.core.contracts import ActInfo
@@ -43,12 +43,14 @@ from sspg_ros.deploy import (
 )
 from sspg_ros.ros.common import (
     array_msg,
-    check_topic_types,
+    check_qos_overrides,
     check_value,
     CONTROL_QOS,
     declare,
     diagnostics,
+    DIAGNOSTICS_QOS,
     first_label,
+    GraphWatch,
     labelled_msg,
     LATCHED_QOS,
     qos_profile,
@@ -62,6 +64,8 @@ from sspg_ros.ros.fast_subscription import FastSubscription, spin_ms_descriptor_
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 import torch
+
+ARRAY = 'std_msgs/msg/Float64MultiArray'
 
 # name: (default, description, descriptor ranges); all are live (a set applies to the next action)
 BUDGET_PARAMS = {
@@ -98,6 +102,7 @@ class PolicyNode(Node):
 
     def __init__(self) -> None:
         super().__init__('policy_node')
+        check_qos_overrides(self)
         self.path = self._declare(
             'checkpoint',
             '',
@@ -143,15 +148,18 @@ class PolicyNode(Node):
         self.last_tag: tuple[int, int] | None = None
         self.lock = threading.Lock()
         self.load_requests = self.loaded_request = 0  # the newest load request wins
+        self.info: dict | None = None  # what ~/metadata says of the loaded policy
+        self.pairing: str | None = None  # why the policy cannot drive the simulator, if so
         self.warn = Throttle(self)
+        self.graph = GraphWatch(self)
+        self.environment: dict | None = None  # the simulator's latched record, once it comes
         qos = QoSOverridingOptions.with_default_policies()
-        admin = MutuallyExclusiveCallbackGroup()
-        self.action_pub = self.create_publisher(
+        self.action_pub = self.graph.watch(self.create_publisher(
             Float64MultiArray, 'action', CONTROL_QOS, qos_overriding_options=qos
-        )
+        ), ARRAY)
         self.stats_pub = quiet(self, Float64MultiArray, '~/reasoning', STATS_QOS)
         self.meta_pub = quiet(self, String, '~/metadata', LATCHED_QOS)
-        self.diag_pub = quiet(self, DiagnosticArray, '/diagnostics', 10)
+        self.diag_pub = quiet(self, DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         self.load(self.path or str(default_checkpoint()))  # before subscribing: no tick without it
         # the control path: its own thread and wait set (sspg_ros.ros.fast_subscription)
         self.observations = FastSubscription(
@@ -163,16 +171,16 @@ class PolicyNode(Node):
             spin_s=float(spin_ms) * 1e-3,
             qos_overriding_options=qos,
         )
+        self.graph.watch(self.observations.sub, ARRAY)
         # pixel checkpoints: frames arrive on 'image' (a subscription that stays, whatever is
         # loaded later; a state policy ignores it)
-        self.create_subscription(Image, 'image', self.on_image, qos_profile(5),
-                                 callback_group=MutuallyExclusiveCallbackGroup())
-        self.create_subscription(
-            String, 'checkpoint', self.on_announcement, LATCHED_QOS, callback_group=admin
-        )
-        self.create_service(Trigger, '~/reset', self.on_reset, callback_group=admin)
-        self.create_service(Trigger, '~/reload', self.on_reload, callback_group=admin)
-        self.create_timer(1.0, self.publish_diagnostics, callback_group=admin)
+        self.create_subscription(Image, 'image', self.on_image, qos_profile(5))
+        self.graph.watch(self.create_subscription(
+            String, 'checkpoint', self.on_announcement, LATCHED_QOS), 'std_msgs/msg/String')
+        self.create_subscription(String, 'environment', self.on_environment, LATCHED_QOS)
+        self.create_service(Trigger, '~/reset', self.on_reset)
+        self.create_service(Trigger, '~/reload', self.on_reload)
+        self.create_timer(1.0, self.publish_diagnostics)
         self.add_on_set_parameters_callback(self.on_parameters)
 
     def close(self) -> None:
@@ -195,12 +203,13 @@ class PolicyNode(Node):
             actor, meta = load_actor(path, expect=expect)
             if self.budget.num_chains:
                 actor.set_num_chains(self.budget.num_chains)
-        except CheckpointError as e:
-            self.get_logger().error(f'checkpoint refused, keeping the current policy: {e}')
-            return str(e)
         except Exception as e:  # noqa: B902 - any failure of a load is a refusal, never a crash
-            why = f'{path}: could not be loaded ({type(e).__name__}: {e})'
-            self.get_logger().error(f'checkpoint refused, keeping the current policy: {why}')
+            why = str(e) if isinstance(e, CheckpointError) else (
+                f'{path}: could not be loaded ({type(e).__name__}: {e})')
+            keeping = ('keeping the current policy' if self.actor is not None else
+                       'no policy is loaded: observations go unanswered until one loads '
+                       "(the 'checkpoint' parameter, ~/reload or an announcement)")
+            self.get_logger().error(f'checkpoint refused, {keeping}: {why}')
             return why
         with self.lock:
             if request < self.loaded_request:  # a newer request finished first: keep it
@@ -238,6 +247,8 @@ class PolicyNode(Node):
             'policy_sha256': meta['files']['policy.safetensors']['sha256'],
         }
         self.meta_pub.publish(String(data=json.dumps(info)))
+        self.info = info
+        self.check_pairing()
         self.get_logger().info(
             f'loaded {path}: {spec.task}, obs {spec.obs_dim}, action {spec.action_dim}, N̂ '
             f'{actor.steps.mean:.2f}; '
@@ -245,6 +256,26 @@ class PolicyNode(Node):
             + f' (generation {self.memory_generation})'
         )
         return None
+
+    def on_environment(self, msg: String) -> None:
+        """Keep the simulator's latched task record; say at once if this policy cannot drive it."""
+        try:
+            record = json.loads(msg.data)
+            if not isinstance(record, dict):
+                raise ValueError('not a JSON object')
+        except ValueError as e:
+            self.get_logger().error(f"topic 'environment': not a task record ({e}); ignored")
+            return
+        self.environment = record
+        self.check_pairing()
+
+    def check_pairing(self) -> None:
+        """Log an error naming both sides' sizes when the loaded policy does not fit the task."""
+        info, env = self.info, self.environment
+        problem = shipped.pairing_problem(env, info) if env and info else None
+        if problem and problem != self.pairing:
+            self.get_logger().error(problem)
+        self.pairing = problem
 
     def on_announcement(self, msg: String) -> None:
         """Load a checkpoint path announced by a trainer, on a thread: ticks go on meanwhile."""
@@ -405,22 +436,19 @@ class PolicyNode(Node):
     def publish_diagnostics(self) -> None:
         """1 Hz: rate, latency p50/p99, steps histogram, rejected/stale counts, foreign types."""
         summary = self.stats.summary()
-        wrong = check_topic_types(self, 'observation', 'std_msgs/msg/Float64MultiArray')
-        if wrong:
-            self.get_logger().error(
-                f"topic 'observation' also has publishers of {wrong}; only "
-                'std_msgs/msg/Float64MultiArray is read',
-                throttle_duration_sec=5.0,
-            )
+        self.graph.check()
         level = DiagnosticStatus.OK
         if self.actor is None:
             level, message = DiagnosticStatus.ERROR, 'no policy loaded'
+        elif self.pairing:
+            level, message = DiagnosticStatus.ERROR, self.pairing
         else:
             message = f'{self.actor.spec.task} ({self.path or default_checkpoint()})'
-            if wrong or summary['rejected_observations'] or summary['non_finite_decisions']:
+            if (self.graph.problems() or summary['rejected_observations']
+                    or summary['non_finite_decisions']):
                 level = DiagnosticStatus.WARN
         summary.update({
-            'foreign_types': wrong, 'budget': self.budget.__dict__,
+            **self.graph.values(), 'budget': self.budget.__dict__,
             'n_hat': repr(self.actor.steps.mean) if self.actor is not None else 'nan',
             'memory_generation': self.memory_generation,
         })

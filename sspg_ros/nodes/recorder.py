@@ -21,12 +21,16 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+from sspg_ros.data.bag import rosbag2
 from sspg_ros.data.bag.rosbag2 import BagFormatError, qos_dict, TopicInfo
-from sspg_ros.data.bag.writer import BagWriter
+from sspg_ros.data.bag.writer import BagWriter, COMPRESSION
+from sspg_ros.ros import compat
 from sspg_ros.ros.common import (
+    check_qos_overrides,
     declare_described,
     descriptor,
     diagnostics,
+    DIAGNOSTICS_QOS,
     helper_node,
     message_class,
     qos_profile,
@@ -61,6 +65,7 @@ class Recorder(Node):
 
     def __init__(self) -> None:
         super().__init__('recorder')
+        check_qos_overrides(self)
         p = functools.partial(declare_described, self)  # bad start-up values: logged, defaults
         out = p('output', '', descriptor(
             "bag directory; '' = rosbag2_<date-time> in the working directory",
@@ -69,7 +74,8 @@ class Recorder(Node):
             'topics to record (relative names resolve in the node namespace)',
             read_only=True)).value)
         compression = p('compression', 'none', descriptor(
-            "MCAP chunk compression: 'none' or 'zstd'", read_only=True)).value
+            'MCAP chunk compression', read_only=True), choices=sorted(COMPRESSION),
+            strict=True).value
         chunk_kb = p('chunk_size_kb', 256, descriptor(
             'MCAP chunk size; a SIGKILL loses at most the chunk being filled',
             read_only=True, int_range=(1, 1 << 20))).value
@@ -94,7 +100,7 @@ class Recorder(Node):
         self.count = 0
         # readers on a node no executor spins: drained in batches by self.drain
         self.readers = helper_node(self, 'readers')
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         self.create_timer(0.02, self.drain)
         self.create_timer(0.1, self.discover)
         self.create_timer(1.0, self.publish_diagnostics)
@@ -116,12 +122,9 @@ class Recorder(Node):
                     self.get_logger().warn(
                         f'topic {name} has several types {types[name]}; recording {type_name}'
                     )
-                reliable = all(
-                    i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in pubs
-                )
-                latched = bool(pubs) and all(
-                    i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in pubs
-                )
+                reliable, latched = rosbag2.matching_qos(
+                    [i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in pubs],
+                    [i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in pubs])
             elif known is not None:
                 (type_name, latched), reliable = known, True
             else:
@@ -148,8 +151,7 @@ class Recorder(Node):
             if sub is None:
                 continue
             while True:
-                with sub.handle:
-                    got = sub.handle.take_message(sub.msg_type, True)
+                got = compat.take(sub)
                 if got is None:
                     break
                 data, info = got
@@ -166,15 +168,13 @@ class Recorder(Node):
         self.diag_pub.publish(diagnostics(self, [status(
             self, 'recorder', level, 'recording', values)]))
 
-    def close(self) -> None:
-        """Finalise the bag (SIGINT, SIGTERM, or the end of the run)."""
+    def close(self) -> str:
+        """Finalise the bag (SIGINT, SIGTERM, or the end of the run); return the summary."""
         self.drain()
         self.writer.close()
         self.readers.destroy_node()
-        self.get_logger().info(
-            f'bag {self.writer.dir} closed: {self.count} messages in '
-            f'{len(self.writer.files)} file(s)'
-        )
+        return (f'bag {self.writer.dir} closed: {self.count} messages in '
+                f'{len(self.writer.files)} file(s)')
 
 
 def main(args: list[str] | None = None) -> int:

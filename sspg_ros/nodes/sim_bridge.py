@@ -21,13 +21,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
+from sspg_ros import shipped
 from sspg_ros.config import Config
 from sspg_ros.data import transition
 from sspg_ros.data.pacing import parse_progress, UnpaidWindow
@@ -35,13 +34,16 @@ from sspg_ros.envs import make_env
 from sspg_ros.envs.stepper import EnvStepper, StepOutcome
 from sspg_ros.ros.common import (
     array_msg,
-    check_topic_types,
+    check_qos_overrides,
     check_value,
+    CLOCK_QOS,
     CONTROL_QOS,
     declare,
     diagnostics,
+    DIAGNOSTICS_QOS,
     EVENT_QOS,
     first_label,
+    GraphWatch,
     labelled_msg,
     LATCHED_QOS,
     quiet_publisher as quiet,
@@ -57,6 +59,8 @@ from std_srvs.srv import Trigger
 # a paced simulator goes on without its learner once 'learner_progress' has had no publisher for
 # this long (a learner that stopped reporting but is still there: pacing_timeout_s)
 LEFT_AFTER_S = 2.0
+
+ARRAY = 'std_msgs/msg/Float64MultiArray'
 
 # the parameters that may change while running: name -> (attribute, default, range)
 LIVE_PARAMS = {
@@ -81,6 +85,7 @@ class SimBridge(Node):
 
     def __init__(self) -> None:
         super().__init__('sim_bridge')
+        check_qos_overrides(self)
         p = functools.partial(declare, self)
         env_id = p('env', 'Hopper-v5', 'task id (Gymnasium id or dmc:<domain>-<task>)',
                    read_only=True)
@@ -143,6 +148,9 @@ class SimBridge(Node):
                    read_only=True, int_range=(-1, 64))
         self.camera_frame = p('camera_frame', 'camera', "pixels: the images' header.frame_id",
                               read_only=True)
+        policy_topic = p('policy_metadata', 'policy_node/metadata',
+                         "the policy's latched metadata (to say at once when it cannot drive "
+                         'this task)', read_only=True)
         repeat = p('action_repeat', 1,
                    'apply each action this many simulator steps, summing the rewards (a pixel '
                    'policy from config/paper_dmc_pixels.yaml was trained with 2)',
@@ -161,22 +169,23 @@ class SimBridge(Node):
         self.latency: deque[float] = deque(maxlen=5000)
         qos = QoSOverridingOptions.with_default_policies()
         pub = self.create_publisher
-        self.obs_pub = pub(
+        self.graph = GraphWatch(self)
+        self.obs_pub = self.graph.watch(pub(
             Float64MultiArray, 'observation', CONTROL_QOS, qos_overriding_options=qos
-        )
+        ), ARRAY)
         # pixels: every frame goes out once, reliably and deep enough for a recorder
         self.image_pub = pub(Image, 'image', RECORD_QOS, qos_overriding_options=qos) \
             if self.pixels else None
-        self.transition_pub = pub(
+        self.transition_pub = self.graph.watch(pub(
             Float64MultiArray, 'transition', RECORD_QOS, qos_overriding_options=qos
-        )
+        ), ARRAY)
         self.reward_pub = quiet(self, Float64, 'reward', EVENT_QOS)
         self.terminated_pub = quiet(self, Bool, 'terminated', EVENT_QOS)
         self.truncated_pub = quiet(self, Bool, 'truncated', EVENT_QOS)
         self.return_pub = quiet(self, Float64, 'episode_return', EVENT_QOS)
         self.length_pub = quiet(self, Int32, 'episode_length', EVENT_QOS)
-        self.clock_pub = quiet(self, Clock, '/clock', QoSProfile(depth=10))
-        self.diag_pub = quiet(self, DiagnosticArray, '/diagnostics', 10)
+        self.clock_pub = quiet(self, Clock, '/clock', CLOCK_QOS)
+        self.diag_pub = quiet(self, DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         # the task's identity for recorders and trainers (bags from different tasks never mix)
         self.env_pub = quiet(self, String, 'environment', LATCHED_QOS)
         info = dict(spec.to_dict(), control_period_s=self.period, max_episode_steps=limit,
@@ -184,21 +193,20 @@ class SimBridge(Node):
         if self.pixels:
             info['camera_frame'] = self.camera_frame
         self.env_pub.publish(String(data=json.dumps(info)))
-        group = MutuallyExclusiveCallbackGroup()
+        self.env_info, self.pairing = info, None
+        self.create_subscription(String, policy_topic, self.on_policy, LATCHED_QOS)
         # one lock serialises the action thread (below) with the timers and the reset service
         self.lock = threading.Lock()
         self.add_on_set_parameters_callback(self.on_parameters)
-        self.create_service(Trigger, '~/reset', self.on_reset, callback_group=group)
+        self.create_service(Trigger, '~/reset', self.on_reset)
         # pacing by the learner (sspg_ros.data.pacing); engaged by the first progress record
         self.pacing, self.window = pacing, UnpaidWindow(max_ahead)
         self.learner: dict[str, float] = {}
         self.held_since: float | None = None  # the next observation waits for the learner
         self.no_learner_since: float | None = None  # since when the graph shows no learner
         self.learner_wait_s = 0.0
-        self.progress_sub = self.create_subscription(
-            Float64MultiArray, 'learner_progress', self.on_progress, LATCHED_QOS,
-            callback_group=group,
-        )
+        self.progress_sub = self.graph.watch(self.create_subscription(
+            Float64MultiArray, 'learner_progress', self.on_progress, LATCHED_QOS), ARRAY)
         self.latest: list[float] | None = None
         self.latest_steps = 0  # reasoning steps of the decision behind `latest` (realtime)
         self.waiting_since: float | None = None
@@ -210,10 +218,10 @@ class SimBridge(Node):
         self.stale = 0
         self.warn = Throttle(self)
         if self.mode == 'lockstep':
-            self.create_timer(0.02, self.lockstep_tick, callback_group=group)
+            self.create_timer(0.02, self.lockstep_tick)
         else:
-            self.create_timer(self.tick_period, self.realtime_tick, callback_group=group)
-        self.create_timer(1.0, self.publish_diagnostics, callback_group=group)
+            self.create_timer(self.tick_period, self.realtime_tick)
+        self.create_timer(1.0, self.publish_diagnostics)
         # the action thread starts last, once every attribute it touches exists
         self.actions = FastSubscription(
             self,
@@ -224,10 +232,24 @@ class SimBridge(Node):
             spin_s=float(spin_ms) * 1e-3,
             qos_overriding_options=qos,
         )
+        self.graph.watch(self.actions.sub, ARRAY)
         self.get_logger().info(
             f'{env_id}: obs {spec.obs_dim}, action {spec.action_dim}, {self.mode}, seed {seed}, '
             f'control period {self.period * 1e3:.1f} ms'
         )
+
+    def on_policy(self, msg: String) -> None:
+        """Say at once, naming both sides' sizes, when the announced policy cannot drive us."""
+        try:
+            record = json.loads(msg.data)
+            problem = shipped.pairing_problem(self.env_info, record) \
+                if isinstance(record, dict) else None
+        except ValueError as e:
+            self.get_logger().error(f'the policy metadata: not a JSON record ({e})')
+            return
+        if problem and problem != self.pairing:
+            self.get_logger().error(problem)
+        self.pairing = problem
 
     def on_parameters(self, params: list) -> SetParametersResult:
         """Apply a valid action_timeout_ms or pacing_timeout_s; refuse anything else with why."""
@@ -470,14 +492,10 @@ class SimBridge(Node):
     def publish_diagnostics(self) -> None:
         """1 Hz status: counters, rate, foreign types on our topics."""
         c = self.sim.counters
-        wrong = check_topic_types(self, 'action', 'std_msgs/msg/Float64MultiArray')
-        level = DiagnosticStatus.WARN if (wrong or c.rejected or c.held) else DiagnosticStatus.OK
-        if wrong:
-            self.get_logger().error(
-                f"topic 'action' also has publishers of {wrong}; only "
-                'std_msgs/msg/Float64MultiArray is read',
-                throttle_duration_sec=5.0,
-            )
+        self.graph.check()
+        bad = self.graph.problems() or c.rejected or c.held
+        level = DiagnosticStatus.WARN if bad else DiagnosticStatus.OK
+        level = DiagnosticStatus.ERROR if self.pairing else level
         rate = self.steps / max(time.perf_counter() - self.t0, 1e-9) if self.started else 0.0
         self.diag_pub.publish(
             diagnostics(
@@ -487,7 +505,7 @@ class SimBridge(Node):
                         self,
                         'simulation',
                         level,
-                        'running' if self.started else 'waiting for a policy',
+                        self.pairing or ('running' if self.started else 'waiting for a policy'),
                         {
                             'episode': self.sim.episode,
                             'step': self.sim.step,
@@ -497,7 +515,7 @@ class SimBridge(Node):
                             'held': c.held,
                             'rejected': c.rejected,
                             'stale': self.stale,
-                            'foreign_types': wrong,
+                            **self.graph.values(),
                             'late': self.late,
                             **self.latency_summary(),
                             'paced': bool(

@@ -14,23 +14,27 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import rclpy
 from rclpy.duration import Duration
-from rclpy.logging import get_logger
 from rclpy.node import Node
 from sspg_ros.config import Config, load_config, sac_config
+from sspg_ros.core.learner import resolve_device
 from sspg_ros.data import transition
 from sspg_ros.data.bag import rosbag2
 from sspg_ros.data.bag_feed import BagFeed, closed_files, spec_from_environment
 from sspg_ros.data.pacing import PaidTracker
 from sspg_ros.envs import make_env
-from sspg_ros.errors import SspgError
+from sspg_ros.errors import output_dir, SspgError
 from sspg_ros.ros.common import (
+    check_qos_overrides,
     declare_described,
     descriptor,
     diagnostics,
+    DIAGNOSTICS_QOS,
+    GraphWatch,
     labelled_msg,
     LATCHED_QOS,
     RECORD_QOS,
@@ -41,11 +45,15 @@ from std_msgs.msg import Float64MultiArray, String
 import torch
 
 
+ARRAY = 'std_msgs/msg/Float64MultiArray'
+
+
 class TrainerNode(Node):
     """Timers ingest bags and run updates in small slices, so the node stays responsive."""
 
     def __init__(self) -> None:
         super().__init__('trainer_node')
+        check_qos_overrides(self)
         p = functools.partial(declare_described, self)  # bad start-up values: logged, defaults
         self.bags = list(p('bags', [''], descriptor(
             'bag directories or .mcap files to train on', read_only=True)).value)
@@ -92,6 +100,13 @@ class TrainerNode(Node):
         cfg = load_config(config) if config else Config()
         cfg = sac_config(cfg) if agent == 'sac' else cfg.replace('agent', algo='sspg')
         cfg = cfg.replace('train', seed=seed, **({'device': device} if device else {}))
+        try:  # a device that is not there is a start-up error, not a refusal of every bag
+            resolve_device(cfg.train.device)
+        except SspgError as e:
+            if not device:  # the preset's train.device
+                raise
+            raise SspgError(f'parameter device={device!r}: {str(e).split(": ", 1)[-1]}') from None
+        output_dir(out, 'parameter out')
         self.fallback = None
         if env:
             sim = make_env(env, cfg.train.max_episode_steps, cfg)
@@ -111,20 +126,21 @@ class TrainerNode(Node):
         self.announced = ''
         self.done = False
         self.exit_code = 0
-        self.pub = self.create_publisher(String, 'checkpoint', LATCHED_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.graph = GraphWatch(self)
+        self.pub = self.graph.watch(
+            self.create_publisher(String, 'checkpoint', LATCHED_QOS), 'std_msgs/msg/String')
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         self.paid = PaidTracker()
-        self.progress_pub = self.create_publisher(
-            Float64MultiArray, 'learner_progress', LATCHED_QOS
-        )
+        self.progress_pub = self.graph.watch(self.create_publisher(
+            Float64MultiArray, 'learner_progress', LATCHED_QOS), ARRAY)
         self.rejected_live = 0
         if self.live:
             self.live_spec = None
             self.early: list[Float64MultiArray] = []
-            self.create_subscription(String, 'environment', self.on_environment, LATCHED_QOS)
-            self.create_subscription(
-                Float64MultiArray, 'transition', self.on_transition, RECORD_QOS
-            )
+            self.graph.watch(self.create_subscription(
+                String, 'environment', self.on_environment, LATCHED_QOS), 'std_msgs/msg/String')
+            self.graph.watch(self.create_subscription(
+                Float64MultiArray, 'transition', self.on_transition, RECORD_QOS), ARRAY)
             self.publish_progress()
         elif not self.bags and not self.watch:
             self.get_logger().warn('none of bags, watch_dir, live is set: nothing to train on')
@@ -184,9 +200,14 @@ class TrainerNode(Node):
     def on_environment(self, msg: String) -> None:
         """Take the task from sim_bridge's latched environment record."""
         try:
-            spec = spec_from_environment(json.loads(msg.data), "topic 'environment'")
-        except (SspgError, ValueError) as e:
-            self.get_logger().error(f'{e}', throttle_duration_sec=5.0)
+            record = json.loads(msg.data)
+        except ValueError as e:  # every one is logged: a latched record comes once per sender
+            self.get_logger().error(f"topic 'environment': not a JSON task record ({e}); ignored")
+            return
+        try:
+            spec = spec_from_environment(record, "topic 'environment'")
+        except SspgError as e:
+            self.get_logger().error(f'{e}; ignored')
             return
         if self.live_spec is not None and spec != self.live_spec:  # the first one names the task
             self.get_logger().error(
@@ -295,10 +316,12 @@ class TrainerNode(Node):
         lr = self.feed.learner
         assert lr is not None
         m = lr.metrics
+        losses = ', '.join(f'{name} {m[key]:.4g}' for key, name in (
+            ('critic_loss', 'critic loss'), ('actor_loss', 'actor loss'), ('alpha', 'alpha'))
+            if math.isfinite(m.get(key, math.nan)))  # an actor not yet updated has no loss
         self.get_logger().info(
-            f'checkpoint {path}: {lr.num_updates} updates, N̂ {lr.steps.mean:.3f}, critic loss '
-            f'{m.get("critic_loss", float("nan")):.4g}, actor loss '
-            f'{m.get("actor_loss", float("nan")):.4g}, alpha {m.get("alpha", float("nan")):.4g}'
+            f'checkpoint {path}: {lr.num_updates} updates, N̂ {lr.steps.mean:.3f}'
+            + (f', {losses}' if losses else '')
         )
 
     def finish(self) -> None:
@@ -331,7 +354,10 @@ class TrainerNode(Node):
             'last_checkpoint': self.announced,
         }
         values.update({k: f'{v:.4g}' for k, v in (lr.metrics if lr else {}).items()})
-        level = DiagnosticStatus.WARN if self.refused else DiagnosticStatus.OK
+        self.graph.check()
+        values.update(self.graph.values())
+        bad = self.refused or self.graph.problems()
+        level = DiagnosticStatus.WARN if bad else DiagnosticStatus.OK
         self.diag_pub.publish(diagnostics(self, [status(
             self, 'trainer', level, self.feed.summary.text(), values,
             hardware_id=lr.spec.task if lr else '')]))
@@ -339,11 +365,7 @@ class TrainerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run sspg_ros trainer_node``."""
-    try:
-        return run_node(TrainerNode, args)
-    except SspgError as e:
-        get_logger('trainer_node').error(str(e))
-        return 2
+    return run_node(TrainerNode, args)
 
 
 if __name__ == '__main__':

@@ -8,7 +8,7 @@ hundred hertz that is most of a node's CPU time per step (cProfile of sim_bridge
 that no executor spins; a thread waits on a wait set holding just it and a stop guard, takes every
 message that is ready and calls the handler. Everything else of the node (parameters, services,
 timers) stays on the normal executor. The wait set is the one rclpy's executor itself uses
-(``rclpy.impl.implementation_singleton``, rclpy 7.1 / Jazzy).
+(reached through ``sspg_ros.ros.compat``, which names the rclpy releases it was verified on).
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ import threading
 import time
 from typing import Any, Callable
 
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from sspg_ros.ros import compat
 from sspg_ros.ros.common import helper_node
 
 
@@ -47,8 +47,8 @@ class FastSubscription:
 
     def _run(self) -> None:
         sub, guard = self.sub, self.guard
-        with sub.handle, guard.handle, self.context.handle:
-            wait_set = _rclpy.WaitSet(1, 1, 0, 0, 0, 0, self.context.handle)
+        with compat.holding(sub, guard, self.context):
+            wait_set = compat.wait_set(self.context, 1, 1)
             while not self.stopping and self.context.ok():
                 try:
                     self._once(wait_set)
@@ -63,14 +63,13 @@ class FastSubscription:
         sub = self.sub
         if self.spin_s > 0.0:
             self._spin()  # returns spin_s after the last message; then block as usual
-        wait_set.clear_entities()
-        wait_set.add_subscription(sub.handle)
-        wait_set.add_guard_condition(self.guard.handle)
+        compat.clear_and_add(wait_set, [sub], [self.guard])
         wait_set.wait(200_000_000)  # ns; the guard wakes it at once on close()
-        if sub.handle.pointer not in wait_set.get_ready_entities('subscription'):
+        if not compat.is_ready(wait_set, sub):
             return
+        take = compat.taker(sub)
         while not self.stopping:
-            taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            taken = take()
             if taken is None:
                 return
             self.handler(taken[0])
@@ -83,12 +82,11 @@ class FastSubscription:
         sleep between decisions makes the next one 1.7x slower. Polling keeps the core (and its
         caches) warm at the price of one busy core while the loop runs.
         """
-        sub = self.sub
-        take, raw, msg_type = sub.handle.take_message, sub.raw, sub.msg_type
+        take = compat.taker(self.sub)
         clock = time.perf_counter
         end = clock() + self.spin_s
         while not self.stopping and clock() < end:
-            taken = take(msg_type, raw)
+            taken = take()
             if taken is not None:
                 self.handler(taken[0])
                 end = clock() + self.spin_s

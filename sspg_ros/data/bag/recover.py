@@ -143,10 +143,34 @@ def describe_files(directory: Path, files: list[Path]) -> dict:
     return rosbag2.bag_metadata(list(topics.values()), infos, '', custom)
 
 
+def check_recoverable(path: Path, files: list[Path]) -> None:
+    """
+    Refuse, before anything is touched, what is not a bag: a file that is not MCAP at all.
+
+    A file named on its own must begin with the MCAP magic. Inside a bag directory a file cut
+    before its magic was complete (0 bytes, or a prefix of the magic) is a killed writer's, and
+    is set aside as ``.damaged``; anything else there is not this recorder's, and is refused.
+    """
+    magic = rosbag2.MAGIC
+    for f in files:
+        try:
+            with open(f, 'rb') as fh:
+                head = fh.read(len(magic))
+        except OSError as e:
+            raise BagFormatError(f'{f}: unreadable ({e.strerror})') from None
+        cut_short = path.is_dir() and magic.startswith(head)
+        if head != magic and not cut_short:
+            why = 'it is empty (0 bytes)' if not head else (
+                f'it starts with {head[:8]!r}, not the MCAP magic')
+            raise BagFormatError(
+                f'{f}: not an MCAP file ({why}); nothing recovered, nothing changed')
+
+
 def recover(path: str | Path) -> list[Recovered]:
     """Recover every unfinished file of a bag directory (or one file) and rebuild metadata."""
     path = Path(path)
     files = rosbag2.bag_files(path)
+    check_recoverable(path, files)
     done, kept = [], []
     for f in files:
         if rosbag2.is_closed(f):
@@ -171,8 +195,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         done = recover(args.bag)
-    except BagFormatError as e:
+    except BagFormatError as e:  # not a bag: nothing was changed
         print(f'sspg_bag_recover: {e}', file=sys.stderr)
+        return 2
+    except OSError as e:  # a bag that could not be rewritten (a full disk, permissions)
+        print(f'sspg_bag_recover: {args.bag}: {e.strerror} ({e.filename})', file=sys.stderr)
         return 1
     for r in done:
         print(

@@ -245,6 +245,41 @@ def why_unfinished(path: Path) -> str:
     )
 
 
+def offered_qos(channel_metadata: dict[str, str]) -> tuple[bool, bool]:
+    """
+    Return (reliable, transient_local) matching a channel's recorded ``offered_qos_profiles``.
+
+    rosbag2's rule: reliable only if every recorded publisher offered it, transient-local
+    ("latched") only if every one did. The recorder applies the same rule to live publishers.
+    """
+    try:
+        offered = yaml.safe_load(channel_metadata.get('offered_qos_profiles', '')) or []
+    except yaml.YAMLError:
+        offered = []
+    offered = [p for p in offered if isinstance(p, dict)]
+    return matching_qos([p.get('reliability', 'reliable') in ('reliable', 1) for p in offered],
+                        [p.get('durability') in ('transient_local', 1) for p in offered])
+
+
+def matching_qos(reliable: list[bool], transient_local: list[bool]) -> tuple[bool, bool]:
+    """Apply rosbag2's rule to each publisher's (reliable?, transient-local?) offers."""
+    return all(reliable), bool(transient_local) and all(transient_local)
+
+
+def finished_files(path: str | Path) -> list[Path]:
+    """
+    Return a bag's .mcap files (``bag_files``) if every one is finished and readable.
+
+    Raises ``BagFormatError`` naming the first file that is not, and why (``why_unfinished``):
+    what a reader that cannot wait for a writer (the player, one-shot training) refuses.
+    """
+    files = bag_files(path)
+    for f in files:
+        if not is_closed(f):
+            raise BagFormatError(f'bag file refused: {f}: {why_unfinished(f)}')
+    return files
+
+
 def split_index(path: Path) -> int:
     """Return the split index of '<name>_<i>.mcap' (files without one sort first)."""
     m = re.search(r'_(\d+)\.mcap$', path.name)

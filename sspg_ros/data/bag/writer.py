@@ -71,9 +71,16 @@ class BagWriter:
                 f'compression {compression!r}: expected one of {sorted(COMPRESSION)}'
             )
         self.dir = Path(directory)
+        if self.dir.exists() and not self.dir.is_dir():
+            raise BagFormatError(f'bag directory {self.dir}: exists and is not a directory')
         if self.dir.exists() and any(self.dir.iterdir()):
-            raise BagFormatError(f'bag directory {self.dir} exists and is not empty')
-        self.dir.mkdir(parents=True, exist_ok=True)
+            raise BagFormatError(f'bag directory {self.dir}: exists and is not empty')
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise BagFormatError(
+                f'bag directory {self.dir}: cannot be created ({e.strerror}: {e.filename})'
+            ) from None
         self.name = self.dir.name
         self.compression, self.chunk_size = compression, chunk_size
         self.max_bytes, self.max_duration_ns = max_bytes, max_duration_ns
