@@ -456,8 +456,10 @@ def read_yaml(path: str | Path, what: str = 'config file') -> Any:
         return yaml.safe_load(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f'{what} {path} does not exist') from None
-    except yaml.YAMLError as e:
-        raise ConfigError(f'{what} {path} is not valid YAML: {e}') from e
+    except yaml.YAMLError as e:  # one line: the message spans several
+        raise ConfigError(f"{what} {path} is not valid YAML: {' '.join(str(e).split())}") from None
+    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as e:
+        raise ConfigError(f'{what} {path} cannot be read ({e})') from None
 
 
 def load_config(path: str | Path, base: Config | None = None) -> Config:

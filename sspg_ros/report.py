@@ -37,6 +37,7 @@ import sys
 from typing import Any, Callable, Iterator
 
 import numpy as np
+from sspg_ros.errors import SspgError, UsageError
 from sspg_ros.sweep import DONE, load_experiment, TRIAL
 
 REPS = 20_000
@@ -140,7 +141,7 @@ def report(sweep: Path, out: Path, last_steps: int | None = None,
     norm = normaliser(exp.normalise if exp else {})
     runs = read_runs(sweep)
     if not runs:
-        raise SystemExit(f'sspg_report: error: no trial with evaluations under {sweep}')
+        raise UsageError(f'{sweep}: no trial with evaluations (not a sweep directory?)')
     for r in runs:
         r['score'] = final_score(r['env_steps'], r['eval_return'], last)
         r['score_steps'] = final_score(r['env_steps'], r['mean_steps'], last)
@@ -350,7 +351,11 @@ def main(argv: list[str] | None = None) -> int:
                    help='the experiment file (normalisation bounds, compare pair, score window)')
     p.add_argument('--last-steps', type=int, help='score window in env steps (default 10000)')
     args = p.parse_args(argv)
-    res = report(args.sweep, args.out, args.last_steps, args.experiment)
+    try:
+        res = report(args.sweep, args.out, args.last_steps, args.experiment)
+    except SspgError as e:
+        print(f'sspg_report: error: {e}', file=sys.stderr)
+        return 2
     for r in res['aggregate']:
         print(f"{r['tasks']:<28} {r['agent']:<8} IQM {r['iqm']:.3f} "
               f"[{r['iqm_low']:.3f}, {r['iqm_high']:.3f}]  mean {r['mean']:.3f}")

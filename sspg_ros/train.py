@@ -43,7 +43,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument('--steps', type=int, help='total env steps (train.total_steps)')
     p.add_argument('--seed', type=int)
     p.add_argument('--config', type=Path, help='YAML preset, e.g. config/paper_mujoco.yaml')
-    p.add_argument('--out', type=Path, default=Path('runs/default'), help='run directory')
+    p.add_argument('--out', type=run_dir, default=Path('runs/default'), help='run directory')
     p.add_argument(
         '--stop-at-return', type=float, help='stop once an evaluation reaches this mean return'
     )
@@ -54,6 +54,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument('--fresh', action='store_true', help='delete OUT first instead of resuming')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     return p
+
+
+def run_dir(text: str) -> Path:
+    """Parse --out: a directory name ('' would write into the working directory unasked)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("'': name a run directory")
+    return Path(text)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -24,6 +24,7 @@ from sspg_ros.core.agent import Agent
 from sspg_ros.core.learner import Learner
 from sspg_ros.core.pixels import FrameStack
 from sspg_ros.envs import Env, make_env
+from sspg_ros.errors import output_dir
 import torch
 
 # settings a resumed run may change (extend a run, or stop it at a threshold)
@@ -101,7 +102,7 @@ class Trainer:
         self.see = observer(cfg, self.env)
         self.state = LoopState(next_checkpoint=t.checkpoint_every)
         self.rows: list[dict[str, Any]] = []
-        self.out.mkdir(parents=True, exist_ok=True)
+        output_dir(self.out, 'run directory --out')
         self.ckpt = self.out / 'checkpoint'
         if resume and (self.ckpt / 'meta.json').exists():
             self.learner, meta = Learner.resume(self.ckpt, cfg, may_differ=RESUMABLE_CHANGES)

@@ -173,8 +173,10 @@ class Recorder(Node):
         self.drain()
         self.writer.close()
         self.readers.destroy_node()
-        return (f'bag {self.writer.dir} closed: {self.count} messages in '
-                f'{len(self.writer.files)} file(s)')
+        stored = sum(t.message_count for t in self.writer.topics.values())
+        return (f'bag {self.writer.dir} closed: {self.count} messages received, {stored} stored '
+                f'in {len(self.writer.files)} file(s) (each split file repeats the latched '
+                'records)')
 
 
 def main(args: list[str] | None = None) -> int:
