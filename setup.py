@@ -30,11 +30,11 @@ setup(
     entry_points={
         'console_scripts': [
             'sspg_train = sspg_ros.train:main',
-            'policy_node = sspg_ros.nodes.policy_node:main',
-            'sim_bridge = sspg_ros.nodes.sim_bridge:main',
-            'recorder = sspg_ros.nodes.recorder:main',
-            'trainer_node = sspg_ros.nodes.trainer_node:main',
-            'player = sspg_ros.nodes.player:main',
+            'policy_node = sspg_ros.entry_points:policy_node',
+            'sim_bridge = sspg_ros.entry_points:sim_bridge',
+            'recorder = sspg_ros.entry_points:recorder',
+            'trainer_node = sspg_ros.entry_points:trainer_node',
+            'player = sspg_ros.entry_points:player',
             'evaluate = sspg_ros.evaluate:main',
             'sspg_evaluate = sspg_ros.evaluate:main',
             'sspg_bag_recover = sspg_ros.data.bag.recover:main',

@@ -1,12 +1,20 @@
 """Closed loop: sim_bridge and policy_node (``ros2 launch sspg_ros closed_loop.launch.py``)."""
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
+from launch.actions import DeclareLaunchArgument, LogInfo, OpaqueFunction, Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 from sspg_ros.errors import SspgError
 from sspg_ros.shipped import policy_for
+
+
+def stop_the_loop(event, context):
+    """Either node's exit stops the other, saying which node it was and with what status."""
+    why = f'{event.action.name} exited with status {event.returncode}'
+    if event.returncode != 0:
+        return [LogInfo(msg=f'{why}: stopping the closed loop'), Shutdown(reason=why)]
+    return [Shutdown(reason=why)]
 
 
 def pair(context):
@@ -21,7 +29,7 @@ def pair(context):
         Node(
             package='sspg_ros', executable='sim_bridge', name='sim_bridge',
             parameters=[{'env': env}],
-            on_exit=Shutdown(reason='sim_bridge exited'),
+            on_exit=stop_the_loop,
         ),
         Node(
             package='sspg_ros', executable='policy_node', name='policy_node',
@@ -29,7 +37,7 @@ def pair(context):
                 'max_steps': ParameterValue(LaunchConfiguration('max_steps'), value_type=int),
                 'checkpoint': checkpoint,
             }],
-            on_exit=Shutdown(reason='policy_node exited'),
+            on_exit=stop_the_loop,
         ),
     ]
 

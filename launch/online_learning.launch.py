@@ -16,10 +16,18 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, Shutdown
+from launch.actions import DeclareLaunchArgument, LogInfo, Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
+
+
+def stop_the_loop(event, context):
+    """Any node's exit stops the others, saying which node it was and with what status."""
+    why = f'{event.action.name} exited with status {event.returncode}'
+    if event.returncode != 0:
+        return [LogInfo(msg=f'{why}: stopping the online loop'), Shutdown(reason=why)]
+    return [Shutdown(reason=why)]
 
 
 def generate_launch_description():
@@ -69,7 +77,7 @@ def generate_launch_description():
             ),
             Node(
                 package='sspg_ros', executable='recorder', name='recorder',
-                on_exit=Shutdown(reason='recorder exited: the online loop stops'),
+                on_exit=stop_the_loop,
                 parameters=[{
                     'output': [arg('bags'), '/run'],
                     'max_bag_duration_s': ParameterValue(arg('split_s'), value_type=float),
@@ -77,7 +85,7 @@ def generate_launch_description():
             ),
             Node(
                 package='sspg_ros', executable='trainer_node', name='trainer_node',
-                on_exit=Shutdown(reason='trainer_node exited: the online loop stops'),
+                on_exit=stop_the_loop,
                 parameters=[{
                     'live': True, 'out': arg('out'), 'config': preset,
                     'seed': ParameterValue(arg('seed'), value_type=int),
@@ -86,7 +94,7 @@ def generate_launch_description():
             ),
             Node(
                 package='sspg_ros', executable='policy_node', name='policy_node',
-                on_exit=Shutdown(reason='policy_node exited: the online loop stops'),
+                on_exit=stop_the_loop,
                 parameters=[{
                     'mode': 'explore', 'checkpoint': arg('checkpoint'),
                     'random_steps': ParameterValue(arg('random_steps'), value_type=int),
@@ -94,7 +102,7 @@ def generate_launch_description():
             ),
             Node(
                 package='sspg_ros', executable='sim_bridge', name='sim_bridge',
-                on_exit=Shutdown(reason='sim_bridge exited: the online loop stops'),
+                on_exit=stop_the_loop,
                 parameters=[{
                     'env': arg('env'), 'wait_for_subscribers': 2,
                     'seed': ParameterValue(arg('seed'), value_type=int),

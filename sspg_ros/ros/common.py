@@ -40,6 +40,7 @@ from rclpy.qos import (
     QoSProfile,
     ReliabilityPolicy,
 )
+from sspg_ros import entry_points
 from sspg_ros.errors import SspgError
 from sspg_ros.ros import compat
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -144,10 +145,6 @@ def make_executor() -> Executor:
     return SingleThreadedExecutor()
 
 
-def _note_signal(signum: int, frame: Any) -> None:
-    """Python's half of SIGINT and SIGTERM: nothing (rclpy's half has shut the context down)."""
-
-
 def quiet_signals() -> None:
     """
     Make SIGINT and SIGTERM end spinning without ever raising ``KeyboardInterrupt``.
@@ -156,11 +153,10 @@ def quiet_signals() -> None:
     executor, and then calls the Python handler that was there before it. Python's default for
     SIGINT raises ``KeyboardInterrupt`` wherever the main thread happens to be: under
     ``ros2 launch`` the terminal's Ctrl-C and launch's forwarded SIGINT arrive a few milliseconds
-    apart, and the second one landed in the clean-up (a bag's close among it). With this
-    handler in place before ``rclpy.init``, every signal after the first is a no-op.
+    apart, and the second one landed in the clean-up (a bag's close among it). With
+    ``entry_points.note_signal`` in place before ``rclpy.init``, every signal is only noted.
     """
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, _note_signal)
+    entry_points.note_signals()
 
 
 _AT = re.compile(r',? at /\S+:\d+')
@@ -221,6 +217,9 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
     except compat.RCLError as e:
         get_logger(prog).error(usage_error(e) or _AT.sub('', str(e)))
         return 2
+    if entry_points.RECEIVED:  # stopped while importing: rclpy's handler was not there yet
+        rclpy.try_shutdown()
+        return 0
     node = None
     code = 0
     try:
