@@ -32,21 +32,21 @@ Run
     .venv/bin/python bench/act_latency.py            # N = 2000 decisions per case
     .venv/bin/python bench/act_latency.py --quick    # N = 200, for a smoke test
     .venv/bin/python bench/act_latency.py --threads 2 --decisions 5000
+    .venv/bin/python bench/act_latency.py --json docs/results/act_latency.json   # for the docs
 
-The last line printed is one JSON object with every figure (for the docs).
+The last line printed is one JSON object with every figure; ``--json PATH`` also writes it to PATH.
 """
 
 from __future__ import annotations
 
 import argparse
 from collections import Counter
-import json
 import os
 import platform
 import time
 from typing import Any
 
-from _common import oversubscription_note
+from _common import add_json_option, emit_json, oversubscription_note
 import numpy as np
 from sspg_ros.config import Config
 from sspg_ros.core.agent import Agent
@@ -123,6 +123,7 @@ def main() -> None:
     p.add_argument('--warmup', type=int, default=None, help='untimed decisions per case')
     p.add_argument('--threads', type=int, default=1, help='torch.set_num_threads (default 1)')
     p.add_argument('--seed', type=int, default=0, help='seed of the observation generator')
+    add_json_option(p, 'act_latency')
     args = p.parse_args()
     n = args.decisions or (200 if args.quick else 2000)
     warmup = args.warmup if args.warmup is not None else (50 if args.quick else 200)
@@ -161,13 +162,13 @@ def main() -> None:
           f'{TARGET_ADAPTIVE_US:.0f} us on a 2-core CPU')
     print(f"adaptive: median {adaptive['median_us']:.1f} us, ratio {adaptive['ratio']:.2f}; "
           f"worst ratio {max(r['ratio'] for r in results):.2f}")
-    print(json.dumps({
+    emit_json({
         'bench': 'act_latency', 'task': SPEC.task, 'torch': torch.__version__,
         'torch_threads': torch.get_num_threads(), 'cpus': os.cpu_count(),
         'load_avg_at_start': load0, 'oversubscribed': bool(note),
         'decisions': n, 'warmup': warmup, 'seed': args.seed,
         'targets': {'ratio': TARGET_RATIO, 'adaptive_median_us': TARGET_ADAPTIVE_US},
-        'cases': results}))
+        'cases': results}, args.json)
 
 
 if __name__ == '__main__':

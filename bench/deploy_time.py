@@ -11,18 +11,20 @@ Figures only; nothing asserts on time.
 
 Run::
 
-    .venv/bin/python bench/deploy_time.py [--steps 3000] [--seconds 8]
+    .venv/bin/python bench/deploy_time.py [--steps 3000] [--seconds 8] \
+        [--json docs/results/deploy_time.json]
+
+The last line printed is one JSON object with every row; ``--json PATH`` also writes it to PATH.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 import tempfile
 import time
 
-from _common import colcon_install
+from _common import add_json_option, colcon_install, emit_json
 import numpy as np
 from ros_loop import Loop, TASK
 from sspg_ros.config import load_config, sac_config
@@ -58,6 +60,7 @@ def main() -> None:
         help='a trained SAC checkpoint (scripts/ip_runs.sh sac 0); untrained weights if absent '
         '(its episodes then end every few steps, and the ROS row pays a reset each time)',
     )
+    add_json_option(p, 'deploy_time')
     args = p.parse_args()
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)
@@ -94,7 +97,8 @@ def main() -> None:
                 loop.close()
         out.append({'row': name, 'in_process_s': local, 'ros_s': ros})
         print(f'{name:>20} {local:11.3f} {ros if ros is not None else float("nan"):9.3f}')
-    print(json.dumps({'bench': 'deploy_time', 'task': TASK, 'rows': out}))
+    emit_json({'bench': 'deploy_time', 'task': TASK, 'steps': args.steps,
+               'seconds': args.seconds, 'rows': out}, args.json)
 
 
 if __name__ == '__main__':

@@ -20,21 +20,22 @@ this VM's speed hits all alike:
 
 What the floor leaves out: the transforms' masks, log-density bookkeeping, grad clipping, the
 replay, the env, metrics and Python structure. Printed: ms per env step (median over rounds) and
-the median ratio to the floor; the last line is one JSON object. It never asserts on time.
+the median ratio to the floor; the last line is one JSON object (``--json PATH`` also writes it
+to PATH). It never asserts on time.
 
 Run on an idle machine (check ``uptime``)::
 
-    .venv/bin/python bench/flow_sac_cost.py
+    .venv/bin/python bench/flow_sac_cost.py [--json docs/results/flow_sac_cost.json]
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from typing import Callable
 
+from _common import add_json_option, emit_json
 import numpy as np
 from sspg_ros.config import agent_config, load_config
 from sspg_ros.envs import make_env
@@ -111,6 +112,7 @@ def main() -> None:
     p.add_argument('--block', type=int, default=300, help='env steps per case per round')
     p.add_argument('--threads', type=int, default=1)
     p.add_argument('--seed', type=int, default=0)
+    add_json_option(p, 'flow_sac_cost')
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)
@@ -133,7 +135,7 @@ def main() -> None:
               f'{ratio:5.2f}x floor')
     hours = float(np.median(times['flow_sac'])) * 1e6 / 1e3 / 3600
     print(f'1M flow SAC env steps at this pace: {hours:.1f} h')
-    print(json.dumps(out))
+    emit_json(out, args.json)
 
 
 if __name__ == '__main__':

@@ -9,18 +9,21 @@ Target: (b) >= 0.5 of (a). Figures only; nothing asserts on time.
 
 Run::
 
-    .venv/bin/python bench/ingest.py [--n 50000] [--compression none|zstd]
+    .venv/bin/python bench/ingest.py [--n 50000] [--compression none|zstd] \
+        [--json docs/results/ingest_none.json]
+
+The last line printed is one JSON object; ``--json PATH`` also writes it to PATH.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 import statistics
 import tempfile
 import time
 
+from _common import add_json_option, emit_json
 from mcap.reader import make_reader
 import numpy as np
 from rclpy.serialization import serialize_message
@@ -79,6 +82,7 @@ def main() -> None:
     p.add_argument('--n', type=int, default=50_000)
     p.add_argument('--compression', choices=['none', 'zstd'], default='none')
     p.add_argument('--repeats', type=int, default=3)
+    add_json_option(p, 'ingest_<compression>')
     args = p.parse_args()
     base = Path(tempfile.mkdtemp(prefix='sspg_ingest_'))
     f = write_bag(base / 'bag', args.n, args.compression)
@@ -91,10 +95,11 @@ def main() -> None:
     print(f'bare mcap iteration: {args.n / ta:10.0f} messages/s')
     print(f'ingest to replay:    {args.n / tb:10.0f} transitions/s')
     print(f'ratio {ta / tb:.2f} (target >= 0.5)')
-    print(json.dumps({
+    emit_json({
         'bench': 'ingest', 'n': args.n, 'compression': args.compression,
+        'repeats': args.repeats, 'bag_mb': f.stat().st_size / 1e6,
         'bare_per_s': args.n / ta, 'ingest_per_s': args.n / tb, 'ratio': ta / tb,
-    }))
+    }, args.json)
 
 
 if __name__ == '__main__':

@@ -8,9 +8,11 @@ processes) and saves them at exit. Then it pairs the marks step by step and prin
 p90 of every segment: the bridge's work from action to observation, each publish call, each
 transport (publish call start to the handler on the other side), the policy's work around
 ``Actor.act`` and ``Actor.act`` itself, next to ``Actor.act`` timed in this process on the same
-checkpoint and budget. Figures only; run on an idle machine::
+checkpoint and budget. The last line printed is one JSON object with every figure (``--json PATH``
+also writes it to PATH). Figures only; run on an idle machine::
 
-    .venv/bin/python bench/loop_breakdown.py [--episodes 8] [--spin-ms 0]
+    .venv/bin/python bench/loop_breakdown.py [--episodes 8] [--spin-ms 0] \
+        [--json docs/results/loop_breakdown_spin<ms>.json]
 """
 
 from __future__ import annotations
@@ -114,12 +116,15 @@ def main() -> None:
     p.add_argument('--episodes', type=int, default=8)
     p.add_argument('--spin-ms', type=float, default=0.0, help='spin_ms of both nodes')
     p.add_argument('--node', nargs=2, metavar=('WHICH', 'OUT'), help=argparse.SUPPRESS)
+    p.add_argument('--json', type=Path, default=None, metavar='PATH',
+                   help='also write the JSON object to PATH (the docs: '
+                   'docs/results/loop_breakdown_spin<ms>.json)')
     args, ros_args = p.parse_known_args()
     if args.node:
         node_main(args.node[0], args.node[1], ros_args)
         return
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from _common import colcon_install, next_domain, ros_env
+    from _common import colcon_install, emit_json, next_domain, ros_env
 
     base = Path(tempfile.mkdtemp(prefix='sspg_breakdown_'))
     install = colcon_install(base)
@@ -140,14 +145,18 @@ def main() -> None:
     policy.send_signal(signal.SIGTERM)
     policy.wait(timeout=60)
     done = [line for line in sim.stderr.splitlines() + sim.stdout.splitlines() if 'done:' in line]
-    print(done[-1].split(']: ')[-1] if done else sim.stderr[-2000:])
+    summary = done[-1].split(']: ')[-1] if done else None
+    print(summary or sim.stderr[-2000:])
     marks = {**np.load(base / 'policy.npz'), **np.load(base / 'sim.npz')}
     n = min(len(v) for v in marks.values()) - 1
     skip = min(1000, n // 5)
     print(f'{n - skip} steps paired (first {skip} skipped), spin_ms {args.spin_ms}')
     print(f"{'segment':<52} {'median us':>10} {'p90 us':>8}")
+    rows = []
     for name, start, end, shift in SEGMENTS:
         d = (marks[end][shift:n + shift] - marks[start][:n])[skip:] * 1e6
+        rows.append({'segment': name, 'median_us': float(np.median(d)),
+                     'p90_us': float(np.percentile(d, 90))})
         print(f'{name:<52} {np.median(d):10.1f} {np.percentile(d, 90):8.1f}')
     period = np.diff(marks['s_pub0'][:n])[skip:] * 1e6
     print(f"{'step period (observation to observation)':<52} {np.median(period):10.1f} "
@@ -155,6 +164,15 @@ def main() -> None:
     local = in_process_act(ckpt) * 1e6
     print(f"{'Actor.act in this process (same checkpoint, budget)':<52} {np.median(local):10.1f} "
           f'{np.percentile(local, 90):8.1f}')
+    emit_json({
+        'bench': 'loop_breakdown', 'task': 'InvertedPendulum-v5', 'max_steps': 4,
+        'episodes': args.episodes, 'spin_ms': args.spin_ms, 'sim_summary': summary,
+        'steps_paired': int(n - skip), 'skipped': int(skip), 'segments': rows,
+        'step_period': {'median_us': float(np.median(period)),
+                        'p90_us': float(np.percentile(period, 90))},
+        'in_process_act': {'median_us': float(np.median(local)),
+                           'p90_us': float(np.percentile(local, 90))},
+    }, args.json)
 
 
 if __name__ == '__main__':

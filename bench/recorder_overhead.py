@@ -9,18 +9,20 @@ Figures only; nothing asserts on time.
 
 Run::
 
-    .venv/bin/python bench/recorder_overhead.py [--seconds 10] [--rounds 2]
+    .venv/bin/python bench/recorder_overhead.py [--seconds 10] [--rounds 2] \
+        [--json docs/results/recorder_overhead.json]
+
+The last line printed is one JSON object; ``--json PATH`` also writes it to PATH.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 import statistics
 import tempfile
 
-from _common import colcon_install, Process
+from _common import add_json_option, colcon_install, emit_json, Process
 from ros_loop import Loop
 from sspg_ros.data.bag.reader import read_transitions
 import torch
@@ -50,6 +52,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--seconds', type=float, default=10.0)
     p.add_argument('--rounds', type=int, default=2)
+    add_json_option(p, 'recorder_overhead')
     args = p.parse_args()
     torch.set_num_threads(1)
     base = Path(tempfile.mkdtemp(prefix='sspg_rec_bench_'))
@@ -63,8 +66,8 @@ def main() -> None:
     on = statistics.median(x['steps_per_s'] for x in rows if x['record'])
     print(f'lockstep max_steps 4: {off:.1f} steps/s without the recorder, {on:.1f} with it '
           f'(ratio {on / off:.2f})')
-    print(json.dumps({'bench': 'recorder_overhead', 'off': off, 'on': on, 'ratio': on / off,
-                      'rows': rows}))
+    emit_json({'bench': 'recorder_overhead', 'seconds': args.seconds, 'rounds': args.rounds,
+               'off': off, 'on': on, 'ratio': on / off, 'rows': rows}, args.json)
 
 
 if __name__ == '__main__':

@@ -18,6 +18,10 @@ Run::
 
     .venv/bin/python bench/ros_loop.py                # rates, 10 s windows
     .venv/bin/python bench/ros_loop.py --soak 60      # plus the 60-second soak
+    .venv/bin/python bench/ros_loop.py --spin-ms 5 --sim-spin-ms 5 --soak 60 \
+        --json docs/results/ros_loop.json             # the docs' run
+
+The last line printed is one JSON object; ``--json PATH`` also writes it to PATH.
 
 Figures only; nothing asserts on time. Other CPU load distorts them: run on an idle machine.
 """
@@ -25,12 +29,11 @@ Figures only; nothing asserts on time. Other CPU load distorts them: run on an i
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 import tempfile
 import time
 
-from _common import colcon_install, next_domain, Probe, Process
+from _common import add_json_option, colcon_install, emit_json, next_domain, Probe, Process
 from diagnostic_msgs.msg import DiagnosticArray
 import rclpy.qos
 from sspg_ros.core.checkpoint import load_actor
@@ -165,6 +168,7 @@ def main() -> None:
     p.add_argument('--soak', type=float, default=0.0)
     p.add_argument('--spin-ms', type=float, default=0.0, help="policy_node's spin_ms")
     p.add_argument('--sim-spin-ms', type=float, default=0.0, help="sim_bridge's spin_ms")
+    add_json_option(p, 'ros_loop')
     args = p.parse_args()
     torch.set_num_threads(1)
     base = Path(tempfile.mkdtemp(prefix='sspg_bench_'))
@@ -225,7 +229,9 @@ def main() -> None:
             f'{soak["rss_growth_kib"]["policy_node"]} KiB, latency p99 {soak["latency_p99_ms"]} '
             f'ms, lost records {soak["lost_records"]}, held actions {soak["held"]}'
         )
-    print(json.dumps({'bench': 'ros_loop', 'task': TASK, 'rates': rows, 'soak': soak}))
+    emit_json({'bench': 'ros_loop', 'task': TASK, 'seconds': args.seconds,
+               'spin_ms': args.spin_ms, 'sim_spin_ms': args.sim_spin_ms, 'rates': rows,
+               'soak': soak}, args.json)
 
 
 if __name__ == '__main__':

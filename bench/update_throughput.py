@@ -38,6 +38,10 @@ Run
     .venv/bin/python bench/update_throughput.py            # M = 200 updates of each
     .venv/bin/python bench/update_throughput.py --quick    # M = 30, for a smoke test
     .venv/bin/python bench/update_throughput.py --threads 1 --updates 500
+    .venv/bin/python bench/update_throughput.py --threads 2 \
+        --json docs/results/update_throughput.json    # for the docs
+
+The last line printed is one JSON object; ``--json PATH`` also writes it to PATH.
 
 The last line printed is one JSON object with every figure (for the docs).
 """
@@ -46,13 +50,12 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import os
 import platform
 import time
 from typing import Any
 
-from _common import oversubscription_note
+from _common import add_json_option, emit_json, oversubscription_note
 import numpy as np
 from sspg_ros.config import Config
 from sspg_ros.core.agent import Agent
@@ -170,6 +173,7 @@ def main() -> None:
     p.add_argument('--threads', type=int, default=2, help='torch.set_num_threads (default 2)')
     p.add_argument('--seed', type=int, default=0, help='seed of replay contents and sampling')
     p.add_argument('--device', default='cpu', help='learner device: cpu, cuda, cuda:N, auto')
+    add_json_option(p, 'update_throughput')
     args = p.parse_args()
     m = args.updates or (30 if args.quick else 200)
     warmup = args.warmup if args.warmup is not None else (ACTOR_EVERY if args.quick else 20)
@@ -255,7 +259,7 @@ def main() -> None:
           f"{res['sn_projection_ms']:.2f} ms")
     print(f"floor / SSPG time per update: {res['floor_over_sspg']:.3f}   "
           f"SSPG cost: {res['sspg_cost_x_floor']:.2f}x floor (target <= {TARGET_COST}x)")
-    print(json.dumps(res))
+    emit_json(res, args.json)
 
 
 if __name__ == '__main__':

@@ -3,8 +3,9 @@ The paper's Table 8 on one of our checkpoints: evaluation return under deploymen
 
 For each budget (adaptive, and max_steps clipped to 1, 4, 8 during evaluation only), runs N
 seeded evaluation episodes with the checkpoint's evaluation memory and reports the mean ± std
-return and the reasoning steps per decision; also writes the histogram of steps per decision
-under the adaptive budget (the paper's Figure 5, right)::
+return and the reasoning steps per decision (``<out>.csv``), every episode's return and length
+(``<out>_episodes.csv``), and the histogram of steps per decision under the adaptive budget (the
+paper's Figure 5, right, ``<out>_steps.png``)::
 
     .venv/bin/python scripts/table8.py --checkpoint checkpoints/inverted_pendulum_sspg \\
         --env InvertedPendulum-v5 --episodes 20 --out docs/results/table8_inverted_pendulum
@@ -25,27 +26,28 @@ import torch
 
 
 def run(checkpoint: Path, task: str, budget: int | None, episodes: int, seed: int):
-    """Return (returns, steps per decision) of seeded evaluation episodes under one budget."""
+    """Return (returns, lengths, steps per decision) of seeded evaluation episodes, one budget."""
     env = make_env(task)
     actor, _ = load_actor(checkpoint, expect=env.spec)
     kw = {} if budget is None else {'max_steps': budget}  # the cap wins over min_steps
-    returns, steps = [], []
+    returns, lengths, steps = [], [], []
     obs = env.reset(seed=seed)
     for _ in range(episodes):
-        done, ret = False, 0.0
+        done, ret, n = False, 0.0, 0
         while not done:
             action, info = actor.act(obs, 'eval', **kw)
             obs, rew, term, trunc = env.step(action)
-            ret, done = ret + rew, term or trunc
+            ret, done, n = ret + rew, term or trunc, n + 1
             steps.append(info.steps)
         returns.append(ret)
+        lengths.append(n)
         obs = env.reset()
     env.close()
-    return np.array(returns), np.array(steps)
+    return np.array(returns), np.array(lengths), np.array(steps)
 
 
 def main() -> None:
-    """Write <out>.csv and <out>_steps.png; print the table."""
+    """Write <out>.csv, <out>_episodes.csv and <out>_steps.png; print the table."""
     matplotlib.use('Agg')
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--checkpoint', type=Path, required=True)
@@ -59,11 +61,14 @@ def main() -> None:
     torch.set_flush_denormal(True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     rows = ['budget,episodes,return_mean,return_std,steps_mean,steps_p90,steps_max']
+    per_episode = ['budget,episode,return,length']
     adaptive = None
     print(f'{args.env}, {args.checkpoint}, {args.episodes} episodes per budget')
     for b in args.budgets:
         name = 'adaptive' if b is None else f'max_steps {b}'
-        returns, steps = run(args.checkpoint, args.env, b, args.episodes, args.seed)
+        returns, lengths, steps = run(args.checkpoint, args.env, b, args.episodes, args.seed)
+        per_episode += [f'{name},{i},{r:.3f},{n}'
+                        for i, (r, n) in enumerate(zip(returns, lengths))]
         if b is None:
             adaptive = steps
         rows.append(
@@ -73,6 +78,7 @@ def main() -> None:
         print(f'{name:>12}: return {returns.mean():9.2f} ± {returns.std():7.2f}, steps '
               f'{steps.mean():.2f} (p90 {np.percentile(steps, 90):.0f}, max {steps.max()})')
     Path(f'{args.out}.csv').write_text('\n'.join(rows) + '\n')
+    Path(f'{args.out}_episodes.csv').write_text('\n'.join(per_episode) + '\n')
     if adaptive is not None:
         fig, ax = plt.subplots(figsize=(5, 3))
         top = int(adaptive.max())
