@@ -34,7 +34,7 @@ from sspg_ros.data import transition
 from sspg_ros.data.bag.rosbag2 import qos_dict, TopicInfo
 from sspg_ros.data.bag.writer import BagWriter
 from sspg_ros.data.bag_feed import BagFeed
-from sspg_ros.ros.common import labelled_msg
+from sspg_ros.ros.messages import labelled_msg
 
 SPEC = EnvSpec('InvertedPendulum-v5', 4, (-3.0,), (3.0,))
 

@@ -41,7 +41,7 @@ from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.core.learner import Learner
 from sspg_ros.data.pacing import parse_progress
 from sspg_ros.envs import make_env
-from sspg_ros.ros.common import LATCHED_QOS
+from sspg_ros.ros.qos import LATCHED_QOS
 from sspg_ros.training import evaluate
 from std_msgs.msg import Float64MultiArray, String
 import torch

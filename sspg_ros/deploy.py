@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 from sspg_ros.data.transition import parse_tag
-from sspg_ros.errors import SspgError
+from sspg_ros.errors import InputError, SspgError
 from sspg_ros.shipped import shipped_checkpoint
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -64,15 +64,15 @@ class Budget:
     def validate(self) -> None:
         """Raise ValueError naming the parameter and value that cannot work."""
         if self.max_steps < 0:
-            raise ValueError(f'max_steps={self.max_steps} must be >= 0 (0: adaptive up to 16)')
+            raise InputError(f'max_steps={self.max_steps} must be >= 0 (0: adaptive up to 16)')
         if self.min_steps < 2:
-            raise ValueError(f'min_steps={self.min_steps} must be >= 2 (the PSRF needs 2 steps)')
+            raise InputError(f'min_steps={self.min_steps} must be >= 2 (the PSRF needs 2 steps)')
         if not (self.psrf_threshold > 1.0 and math.isfinite(self.psrf_threshold)):
-            raise ValueError(f'psrf_threshold={self.psrf_threshold} must be a finite value > 1')
+            raise InputError(f'psrf_threshold={self.psrf_threshold} must be a finite value > 1')
         if not (self.deadline_ms >= 0.0 and math.isfinite(self.deadline_ms)):
-            raise ValueError(f'deadline_ms={self.deadline_ms} must be >= 0')
+            raise InputError(f'deadline_ms={self.deadline_ms} must be >= 0')
         if self.num_chains == 1 or self.num_chains < 0:
-            raise ValueError(
+            raise InputError(
                 f'num_chains={self.num_chains} must be >= 2 (the PSRF needs 2 chains), or 0 '
                 "for the checkpoint's"
             )

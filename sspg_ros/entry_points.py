@@ -4,7 +4,7 @@ The nodes' console entry points (``ros2 run sspg_ros <node>``): signals are hand
 A node's imports (torch, MuJoCo, rclpy) take seconds, and ``ros2 launch`` shuts a loop down with
 SIGINT as soon as one of its nodes fails: a signal during the imports used to end the others with
 a ``KeyboardInterrupt`` traceback. Each entry point here notes SIGINT and SIGTERM before importing
-anything heavy; ``sspg_ros.ros.common.run_node`` keeps noting them, lets rclpy's own handler end
+anything heavy; ``sspg_ros.ros.run.run_node`` keeps noting them, lets rclpy's own handler end
 spinning, and exits at once, with status 0, when a signal came before the node was up.
 """
 

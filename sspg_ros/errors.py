@@ -5,7 +5,7 @@ Every such error names the value, file, topic or field at fault. Each also deriv
 built-in class its kind used to be (``ValueError``, ``RuntimeError``), so older callers keep
 working; new callers catch ``SspgError``.
 
-Every entry point (the nodes through ``sspg_ros.ros.common.run_node``, the command-line tools in
+Every entry point (the nodes through ``sspg_ros.ros.run.run_node``, the command-line tools in
 their ``main``) reports an ``SspgError`` as one line naming the value at fault, with exit status 2
 when it is bad usage or configuration and 1 when a run failed on the way; never a traceback.
 """
@@ -16,6 +16,14 @@ from pathlib import Path
 
 class SspgError(Exception):
     """Input that sspg_ros cannot use: a config, checkpoint, bag, record, task or observation."""
+
+
+class InputError(SspgError, ValueError):
+    """A value that does not fit where it is used: an array's shape, a task's bounds, a budget."""
+
+
+class RunError(SspgError, RuntimeError):
+    """A run that cannot go on (a simulator returning a non-finite reward): exit status 1."""
 
 
 class UsageError(SspgError, ValueError):

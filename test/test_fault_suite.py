@@ -12,7 +12,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from harness import diagnostic_values, Process
 import numpy as np
 import rclpy.qos
-from sspg_ros.ros.common import array_msg, CONTROL_QOS, LATCHED_QOS
+from sspg_ros.ros.messages import array_msg
+from sspg_ros.ros.qos import CONTROL_QOS, LATCHED_QOS
 from std_msgs.msg import Float64MultiArray, String
 from test_ros_nodes import _set, shipped_checkpoint
 
@@ -224,7 +225,7 @@ def test_throttled_logging_takes_two_severities_from_one_caller(domain, probe):
     from rcl_interfaces.msg import Log
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from sspg_ros.ros.common import Throttle
+    from sspg_ros.ros.messages import Throttle
 
     rosout_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.TRANSIENT_LOCAL)  # rcl's /rosout QoS

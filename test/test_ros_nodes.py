@@ -23,7 +23,8 @@ from sspg_ros.core.learner import Learner
 from sspg_ros.data import transition
 from sspg_ros.envs import make_env
 from sspg_ros.envs.stepper import EnvStepper, run_episodes
-from sspg_ros.ros.common import array_msg, CONTROL_QOS, LATCHED_QOS, STATS_QOS
+from sspg_ros.ros.messages import array_msg
+from sspg_ros.ros.qos import CONTROL_QOS, LATCHED_QOS, STATS_QOS
 from sspg_ros.training import Trainer
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger

@@ -21,7 +21,8 @@ from sspg_ros.data import transition
 from sspg_ros.data.bag_feed import BagFeed, closed_files
 from sspg_ros.data.pacing import PaidTracker, parse_progress
 from sspg_ros.envs import make_env
-from sspg_ros.ros.common import labelled_msg, LATCHED_QOS
+from sspg_ros.ros.messages import labelled_msg
+from sspg_ros.ros.qos import LATCHED_QOS
 from sspg_ros.training import evaluate, Trainer
 from std_msgs.msg import Float64, Float64MultiArray, Int32, String
 from test_bag_learning import _random_transitions, write_foreign_bag

@@ -17,6 +17,7 @@ from sspg_ros.core.losses import penalised_value
 from sspg_ros.core.networks import BTPolicy, CriticEnsemble, FlowPolicy
 from sspg_ros.core.pixels import PixelEncoder
 from sspg_ros.core.reasoning import Reasoner, StepsEstimator
+from sspg_ros.errors import InputError
 import torch
 from torch import Tensor
 
@@ -123,7 +124,7 @@ class Actor:
             return
         frames = np.asarray(obs)
         if frames.shape != self.obs_shape:
-            raise ValueError(f'pixel observation has shape {frames.shape}, this policy reads '
+            raise InputError(f'pixel observation has shape {frames.shape}, this policy reads '
                              f'{self.obs_shape} (3·frame_stack, height, width)')
         h = self.encoder(torch.from_numpy(np.ascontiguousarray(frames)).unsqueeze(0))
         self._encoded = h
@@ -219,7 +220,7 @@ class Actor:
             mu, _ = self.policy(self.policy.inputs(self._obs, final[j]))
             return (torch.tanh(mu) * self.policy.action_scale).numpy().astype(np.float64)
         if self.critic is None:
-            raise ValueError(
+            raise InputError(
                 "reasoning.eval_action='argmax_q' needs the critic; load the full checkpoint"
             )
         # candidates: every visited belief and c·tanh(μ(s, b)) at each chain's final belief

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 import math
 from typing import Any
 
+from sspg_ros.errors import InputError
+
 
 @dataclass(frozen=True)
 class EnvSpec:
@@ -31,22 +33,22 @@ class EnvSpec:
     def validate(self) -> None:
         """Refuse bounds SSPG cannot represent, naming the task and the values."""
         if self.obs_dim < 1 or self.action_dim < 1:
-            raise ValueError(
+            raise InputError(
                 f'task {self.task}: obs_dim={self.obs_dim}, action_dim={self.action_dim} '
                 'must both be >= 1'
             )
         if self.obs_shape and math.prod(self.obs_shape) != self.obs_dim:
-            raise ValueError(
+            raise InputError(
                 f'task {self.task}: obs_shape {self.obs_shape} does not hold '
                 f'obs_dim={self.obs_dim}'
             )
         if len(self.action_low) != len(self.action_high):
-            raise ValueError(f'task {self.task}: action bounds have different lengths')
+            raise InputError(f'task {self.task}: action bounds have different lengths')
         for j, (lo, hi) in enumerate(zip(self.action_low, self.action_high)):
             if not (
                 math.isfinite(lo) and math.isfinite(hi) and hi > 0 and abs(lo + hi) <= 1e-6 * hi
             ):
-                raise ValueError(
+                raise InputError(
                     f'task {self.task}: action bound {j} is [{lo}, {hi}]; SSPG needs '
                     'finite symmetric bounds [-c, c] (beliefs are c·tanh(u), spec §2.3)'
                 )

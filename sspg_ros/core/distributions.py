@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+from sspg_ros.errors import InputError
 import torch
 from torch import Tensor
 import torch.nn.functional as F
@@ -52,7 +53,7 @@ def mixture_log_prob(u: Tensor, mu: Tensor, log_std: Tensor, unbiased: bool = Fa
     dens = gaussian_log_prob(u.unsqueeze(-2), mu.unsqueeze(-3), log_std.unsqueeze(-3))  # [B, N, L]
     if unbiased:
         if length < 2 or u.shape[-2] != length:
-            raise ValueError(
+            raise InputError(
                 f'unbiased mixture log-prob needs N = L >= 2, got N={u.shape[-2]}, L={length}'
             )
         eye = torch.eye(length, dtype=torch.bool, device=u.device)

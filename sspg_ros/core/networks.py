@@ -20,6 +20,7 @@ from typing import Sequence
 
 from sspg_ros.config import Config, NetworkConfig
 from sspg_ros.core.pixels import PixelEncoder, Trunk
+from sspg_ros.errors import InputError
 import torch
 from torch import nn, Tensor
 import torch.nn.functional as F
@@ -96,7 +97,7 @@ class MLPEnsemble(nn.Module):
         """
         if self._views is None:
             if self.members != 1:
-                raise ValueError('views() and infer() are the single-member fast path')
+                raise InputError('views() and infer() are the single-member fast path')
             self._views = (
                 [w.detach()[0] for w in self.weight],
                 [b.detach()[0, 0] for b in self.bias],

@@ -18,6 +18,7 @@ from typing import Literal
 
 import numpy as np
 from sspg_ros.core.networks import BTPolicy, LOG_STD_MAX, LOG_STD_MIN
+from sspg_ros.errors import InputError
 import torch
 from torch import Tensor
 
@@ -66,10 +67,10 @@ def psrf(
     """
     x = chains.detach().cpu().numpy() if isinstance(chains, Tensor) else np.asarray(chains)
     if x.ndim != 3:
-        raise ValueError(f'psrf expects chains shaped [M, n, d], got shape {x.shape}')
+        raise InputError(f'psrf expects chains shaped [M, n, d], got shape {x.shape}')
     m, n, _ = x.shape
     if m < 2 or n < 2:
-        raise ValueError(f'psrf needs M >= 2 chains and n >= 2 steps, got M={m}, n={n}')
+        raise InputError(f'psrf needs M >= 2 chains and n >= 2 steps, got M={m}, n={n}')
     return psrf_steps_first(x.transpose(1, 0, 2), mode)
 
 

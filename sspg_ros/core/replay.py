@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from sspg_ros.errors import InputError
 import torch
 from torch import Tensor
 
@@ -65,7 +66,7 @@ class ReplayBuffer:
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
         """Draw ``batch_size`` transitions uniformly with replacement."""
         if self.size == 0:
-            raise ValueError('cannot sample from an empty replay buffer')
+            raise InputError('cannot sample from an empty replay buffer')
         idx = rng.integers(0, self.size, size=batch_size)
         return Batch(*(torch.from_numpy(self.data[k][idx]) for k in FIELDS))
 
@@ -85,13 +86,13 @@ class ReplayBuffer:
         """Restore from ``state_tensors`` output (insertion order)."""
         n = tensors['replay.reward'].shape[0]
         if n > self.capacity:
-            raise ValueError(
+            raise InputError(
                 f'checkpoint replay holds {n} transitions, more than capacity {self.capacity}'
             )
         for k, v in self.data.items():
             t = tensors[f'replay.{k}'].numpy()
             if t.shape[1:] != v.shape[1:]:
-                raise ValueError(
+                raise InputError(
                     f'replay field {k}: checkpoint shape {t.shape[1:]} != buffer {v.shape[1:]}'
                 )
             v[:n] = t
@@ -120,7 +121,7 @@ class FrameReplay:
         gamma: float,
     ) -> None:
         if capacity < n_step + frame_stack + 1:
-            raise ValueError(f'frame replay capacity {capacity} is too small for n_step {n_step} '
+            raise InputError(f'frame replay capacity {capacity} is too small for n_step {n_step} '
                              f'and frame_stack {frame_stack}')
         self.capacity, self.k, self.n = capacity, frame_stack, n_step
         self.frame_shape = tuple(frame_shape)
@@ -144,7 +145,7 @@ class FrameReplay:
     def _write(self, frame: np.ndarray, pos: int) -> int:
         slot = self.head
         if frame.shape != self.frame_shape or frame.dtype != np.uint8:
-            raise ValueError(f'frame has shape {frame.shape} {frame.dtype}, the replay stores '
+            raise InputError(f'frame has shape {frame.shape} {frame.dtype}, the replay stores '
                              f'{self.frame_shape} uint8')
         self.frames[slot] = frame
         self.pos_in_episode[slot] = pos
@@ -198,7 +199,7 @@ class FrameReplay:
         """Draw ``batch_size`` n-step transitions uniformly (with replacement) among valid ones."""
         starts = np.flatnonzero(self.valid)
         if starts.size == 0:
-            raise ValueError('the frame replay holds no complete n-step transition yet')
+            raise InputError('the frame replay holds no complete n-step transition yet')
         f = starts[rng.integers(0, starts.size, size=batch_size)]
         window = (f[:, None] + 1 + np.arange(self.n)[None, :]) % self.capacity  # [B, n]
         last = window[:, -1]
@@ -230,7 +231,7 @@ class FrameReplay:
         for k in self._STATE:
             v, t = getattr(self, k), tensors[f'replay.{k}'].numpy()
             if t.shape != (n, *v.shape[1:]):
-                raise ValueError(f'replay field {k}: checkpoint shape {t.shape} does not fit the '
+                raise InputError(f'replay field {k}: checkpoint shape {t.shape} does not fit the '
                                  f'buffer {v.shape} (train.replay_size and pixels settings must '
                                  'match)')
             v[:n] = t

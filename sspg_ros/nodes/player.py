@@ -22,14 +22,10 @@ from rclpy.node import Node
 from sspg_ros.data.bag import rosbag2
 from sspg_ros.data.bag.rosbag2 import BagFormatError
 from sspg_ros.errors import SspgError, UsageError
-from sspg_ros.ros.common import (
-    check_qos_overrides,
-    declare_described,
-    descriptor,
-    message_class,
-    qos_profile,
-    run_node,
-)
+from sspg_ros.ros.messages import message_class
+from sspg_ros.ros.params import declare_described, descriptor
+from sspg_ros.ros.qos import check_qos_overrides, qos_profile
+from sspg_ros.ros.run import run_node
 
 
 class Player(Node):

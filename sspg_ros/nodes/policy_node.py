@@ -41,26 +41,27 @@ from sspg_ros.deploy import (
     PixelObservations,
     stamp_ns,
 )
-from sspg_ros.ros.common import (
+from sspg_ros.ros.fast_subscription import FastSubscription, spin_ms_descriptor_text
+from sspg_ros.ros.graph import GraphWatch
+from sspg_ros.ros.messages import (
     array_msg,
-    check_qos_overrides,
-    check_value,
-    CONTROL_QOS,
-    declare,
     diagnostics,
-    DIAGNOSTICS_QOS,
     first_label,
-    GraphWatch,
     labelled_msg,
-    LATCHED_QOS,
-    qos_profile,
-    quiet_publisher as quiet,
-    run_node,
-    STATS_QOS,
     status,
     Throttle,
 )
-from sspg_ros.ros.fast_subscription import FastSubscription, spin_ms_descriptor_text
+from sspg_ros.ros.params import check_value, declare
+from sspg_ros.ros.qos import (
+    check_qos_overrides,
+    CONTROL_QOS,
+    DIAGNOSTICS_QOS,
+    LATCHED_QOS,
+    qos_profile,
+    quiet_publisher as quiet,
+    STATS_QOS,
+)
+from sspg_ros.ros.run import run_node
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 import torch

@@ -25,18 +25,10 @@ from sspg_ros.data.bag import rosbag2
 from sspg_ros.data.bag.rosbag2 import BagFormatError, qos_dict, TopicInfo
 from sspg_ros.data.bag.writer import BagWriter, COMPRESSION
 from sspg_ros.ros import compat
-from sspg_ros.ros.common import (
-    check_qos_overrides,
-    declare_described,
-    descriptor,
-    diagnostics,
-    DIAGNOSTICS_QOS,
-    helper_node,
-    message_class,
-    qos_profile,
-    run_node,
-    status,
-)
+from sspg_ros.ros.messages import diagnostics, message_class, status
+from sspg_ros.ros.params import declare_described, descriptor
+from sspg_ros.ros.qos import check_qos_overrides, DIAGNOSTICS_QOS, qos_profile
+from sspg_ros.ros.run import helper_node, run_node
 
 # The transition record already holds (s, a, r, s', terminated, truncated): recording the
 # observation and action topics too would triple the messages per step (add them to ``topics``

@@ -32,27 +32,28 @@ from sspg_ros.data import transition
 from sspg_ros.data.pacing import parse_progress, UnpaidWindow
 from sspg_ros.envs import make_env
 from sspg_ros.envs.stepper import EnvStepper, StepOutcome
-from sspg_ros.ros.common import (
+from sspg_ros.ros.fast_subscription import FastSubscription, spin_ms_descriptor_text
+from sspg_ros.ros.graph import GraphWatch
+from sspg_ros.ros.messages import (
     array_msg,
-    check_qos_overrides,
-    check_value,
-    CLOCK_QOS,
-    CONTROL_QOS,
-    declare,
     diagnostics,
-    DIAGNOSTICS_QOS,
-    EVENT_QOS,
     first_label,
-    GraphWatch,
     labelled_msg,
-    LATCHED_QOS,
-    quiet_publisher as quiet,
-    RECORD_QOS,
-    run_node,
     status,
     Throttle,
 )
-from sspg_ros.ros.fast_subscription import FastSubscription, spin_ms_descriptor_text
+from sspg_ros.ros.params import check_value, declare
+from sspg_ros.ros.qos import (
+    check_qos_overrides,
+    CLOCK_QOS,
+    CONTROL_QOS,
+    DIAGNOSTICS_QOS,
+    EVENT_QOS,
+    LATCHED_QOS,
+    quiet_publisher as quiet,
+    RECORD_QOS,
+)
+from sspg_ros.ros.run import run_node
 from std_msgs.msg import Bool, Float64, Float64MultiArray, Int32, String
 from std_srvs.srv import Trigger
 

@@ -28,19 +28,11 @@ from sspg_ros.data.bag_feed import BagFeed, closed_files, spec_from_environment
 from sspg_ros.data.pacing import PaidTracker
 from sspg_ros.envs import make_env
 from sspg_ros.errors import output_dir, SspgError
-from sspg_ros.ros.common import (
-    check_qos_overrides,
-    declare_described,
-    descriptor,
-    diagnostics,
-    DIAGNOSTICS_QOS,
-    GraphWatch,
-    labelled_msg,
-    LATCHED_QOS,
-    RECORD_QOS,
-    run_node,
-    status,
-)
+from sspg_ros.ros.graph import GraphWatch
+from sspg_ros.ros.messages import diagnostics, labelled_msg, status
+from sspg_ros.ros.params import declare_described, descriptor
+from sspg_ros.ros.qos import check_qos_overrides, DIAGNOSTICS_QOS, LATCHED_QOS, RECORD_QOS
+from sspg_ros.ros.run import run_node
 from std_msgs.msg import Float64MultiArray, String
 import torch
 

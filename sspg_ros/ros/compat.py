@@ -5,7 +5,7 @@ Three things are not public rclpy API and are reached for anyway, each for a mea
 
 - ``Node._parameter_overrides``: the ``-p`` and parameter-file values before a parameter is
   declared, so a bad start-up value can be checked (and refused or replaced) before rclpy's own
-  declaration raises on it (``sspg_ros.ros.common.declare``, ``check_qos_overrides``);
+  declaration raises on it (``sspg_ros.ros.params.declare``, ``check_qos_overrides``);
 - the executor's wait set (``rclpy.impl.implementation_singleton``'s ``WaitSet``), so a control
   subscription can wait on a wait set of its own instead of the executor's, which is rebuilt on
   every wake-up (``sspg_ros.ros.fast_subscription``);

@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 from rclpy.node import Node
 from sspg_ros.ros import compat
-from sspg_ros.ros.common import helper_node
+from sspg_ros.ros.run import helper_node
 
 
 class FastSubscription:
