@@ -34,7 +34,7 @@ profiler (exclusive wall time of each phase method, ms per env step): acting, en
 batch sampling, SN projection, target chain, critic step, actor chain forward, actor backward, α,
 Polyak, and the rest ("python": the loop and the glue between phases); and, for one case per group,
 the share of wall time torch's profiler finds inside aten operators (the rest is Python and
-dispatch). Targets (issue 11): SSPG <= 1.25x its floor at every N̂ on both presets; SSPG / SAC <=
+dispatch). Targets: SSPG <= 1.25x its floor at every N̂ on both presets; SSPG / SAC <=
 1.35 at N̂ = 4 on the paper preset. The script prints figures only; it never asserts on time.
 
 Run (on an idle machine; check ``uptime`` first)::

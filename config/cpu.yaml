@@ -1,4 +1,4 @@
-# CPU-sized "SSPG-lite" (docs/baselines.md §4): 2 critics and critic UTD 1 instead of 10 and 10, everything
+# CPU-sized "SSPG-lite" (docs/training.md, presets): 2 critics and critic UTD 1 instead of 10 and 10, everything
 # else as the paper. About 2.5x the cost of SAC on the same plumbing at N ~ 4; fits InvertedPendulum,
 # InvertedDoublePendulum and one Hopper seed of 100K steps on a 2-core machine.
 agent:

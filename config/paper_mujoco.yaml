@@ -1,6 +1,6 @@
 # The paper's MuJoCo settings (Table 1, spec §6.8), with the official code's choices where the spec
 # says to default to them. Critic UTD is the paper's 10 (the code's 20: set train.updates_per_step: 20).
-# On a 2-core CPU this runs at about 3-4 env steps/s (docs/baselines.md): use it on InvertedPendulum or a GPU.
+# On a 2-core CPU this runs at about 3-4 env steps/s (docs/results.md): use it on InvertedPendulum or a GPU.
 agent:
   algo: sspg
   num_critics: 10

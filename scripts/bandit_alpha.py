@@ -1,5 +1,5 @@
 r"""
-Choose the positional bandits' fixed α by measurement (issue 16): SSPG and SAC over a grid of α.
+Choose the positional bandits' fixed α by measurement: SSPG and SAC over a grid of α.
 
 For every α, goal count (2-D) and seed, trains both agents with ``config/bandit.yaml`` at that α
 (the paper's settings otherwise: 1 critic, UTD 1, 50 random steps, 2 × 32 MLPs, 1000 steps) and

@@ -1,7 +1,7 @@
 """
 Typed, frozen configuration: one source of defaults for the CLI, the nodes and checkpoints.
 
-Defaults follow the official MuJoCo code wherever the spec (``sspg-algorithm.md``) says so; where
+Defaults follow the official MuJoCo code wherever the spec (docs/algorithm.md) says so; where
 the paper differs, the paper's value is available as an option and the field's docstring says which
 is which (spec §10).
 """

@@ -38,7 +38,7 @@ SUFFIXES = ('.py', '.md', '.yaml', '.sh')
 
 # Documents cited by section that live outside this repository (shared project notes). Their
 # sections cannot be checked from a clone.
-EXTERNAL_DOCUMENTS = frozenset({'baselines.md', 'ros2-and-mcap.md'})
+EXTERNAL_DOCUMENTS: frozenset[str] = frozenset()  # none cited now; add one deliberately
 
 # The sections of the specification the code was written against: algorithm.md keeps them all.
 SPEC_SECTIONS = (

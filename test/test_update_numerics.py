@@ -2,7 +2,7 @@
 The training step's numerics are pinned: losses and gradients on fixed weights and a fixed batch.
 
 ``test/data/update_numerics.safetensors`` holds them as the straightforward implementation
-computed them (before the training step was made cheaper, issue 11). Any speed change to the
+computed them (before the training step was made cheaper). Any speed change to the
 update must reproduce every loss and gradient to 1e-5 relative: float32 round-off, not a different
 algorithm. Regenerate only for an intended change of the algorithm:
 ``SSPG_REGENERATE_NUMERICS=1 .venv/bin/python -m pytest test/test_update_numerics.py``.

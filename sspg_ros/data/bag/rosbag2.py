@@ -1,5 +1,5 @@
 """
-rosbag2 conventions for MCAP bags, without ROS (docs: ros2-and-mcap.md §4.1).
+rosbag2 conventions for MCAP bags, without ROS (docs/bag-format.md).
 
 Schema text, type hashes and QoS in the form rosbag2_storage_mcap (Jazzy) writes them, and the
 bag's ``metadata.yaml`` (version 9). Message definitions and type hashes come from the
