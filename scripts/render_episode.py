@@ -24,7 +24,7 @@ from PIL import Image
 from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.envs import make_env
 from sspg_ros.envs.gym import GymEnv
-from sspg_ros.training import observer
+from sspg_ros.training import run_episode
 import torch
 
 
@@ -49,27 +49,23 @@ def main() -> None:
         follow(env)
         actor, _ = load_actor(args.checkpoint, expect=env.spec)
         pixels = False
-    see = observer(actor.cfg, env)
-    obs = env.reset(seed=args.seed)
-    seen, done, ret, t, frames = see(obs, True), False, 0.0, 0, []
-    rewards, steps = [], []
-    while not done:
+    frames = []
+
+    def keep(t: int, obs: np.ndarray) -> None:
+        """Keep every ``--every``-th observation's frame, up to ``--frames``."""
         if t % args.every == 0 and len(frames) < args.frames:
             img = obs.transpose(1, 2, 0).repeat(3, 0).repeat(3, 1) if pixels else env.render()
             frames.append(Image.fromarray(np.ascontiguousarray(img)))
-        action, info = actor.act(seen, 'eval')
-        obs, r, term, trunc = env.step(action)
-        seen = see(obs, False)
-        ret, done, t = ret + r, term or trunc, t + 1
-        rewards.append(r)
-        steps.append(info.steps)
+
+    ep = run_episode(actor, env, seed=args.seed, on_observation=keep)
     env.close()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     frames[0].save(args.out, save_all=True, append_images=frames[1:], duration=40 * args.every,
                    loop=0)
-    print(f'{args.env}: return {ret:.1f} over {t} steps; {len(frames)} frames -> {args.out}')
+    print(f'{args.env}: return {ep.ret:.1f} over {ep.length} steps; {len(frames)} frames -> '
+          f'{args.out}')
     if args.plot:
-        plot(args.plot, args.env, rewards, steps)
+        plot(args.plot, args.env, ep.rewards, ep.steps)
 
 
 def follow(env: GymEnv) -> None:

@@ -22,6 +22,7 @@ import numpy as np
 from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.envs import make_env
 from sspg_ros.evaluate import parse_budget
+from sspg_ros.training import run_episode
 import torch
 
 
@@ -31,17 +32,11 @@ def run(checkpoint: Path, task: str, budget: int | None, episodes: int, seed: in
     actor, _ = load_actor(checkpoint, expect=env.spec)
     kw = {} if budget is None else {'max_steps': budget}  # the cap wins over min_steps
     returns, lengths, steps = [], [], []
-    obs = env.reset(seed=seed)
-    for _ in range(episodes):
-        done, ret, n = False, 0.0, 0
-        while not done:
-            action, info = actor.act(obs, 'eval', **kw)
-            obs, rew, term, trunc = env.step(action)
-            ret, done, n = ret + rew, term or trunc, n + 1
-            steps.append(info.steps)
-        returns.append(ret)
-        lengths.append(n)
-        obs = env.reset()
+    for i in range(episodes):  # the first reset is seeded, later ones continue its generator
+        ep = run_episode(actor, env, seed=seed if i == 0 else None, **kw)
+        returns.append(ep.ret)
+        lengths.append(ep.length)
+        steps += ep.steps
     env.close()
     return np.array(returns), np.array(lengths), np.array(steps)
 

@@ -20,6 +20,7 @@ from typing import Any, Callable
 
 import numpy as np
 from sspg_ros.config import Config
+from sspg_ros.core.actor import Actor
 from sspg_ros.core.agent import Agent
 from sspg_ros.core.learner import Learner
 from sspg_ros.core.pixels import FrameStack
@@ -70,20 +71,57 @@ def observer(cfg: Config, env: Env) -> Callable[[np.ndarray, bool], np.ndarray]:
     return lambda obs, first: stack.reset(obs) if first else stack.push(obs)
 
 
+@dataclasses.dataclass
+class EvalEpisode:
+    """One evaluation episode: its return and length, and each decision's reward and steps."""
+
+    ret: float
+    length: int
+    rewards: list[float]
+    steps: list[int]  # reasoning steps of each decision (``ActInfo.steps``)
+
+
+def run_episode(
+    actor: Actor,
+    env: Env,
+    *,
+    seed: int | None = None,
+    see: Callable[[np.ndarray, bool], np.ndarray] | None = None,
+    on_observation: Callable[[int, np.ndarray], None] | None = None,
+    **budget: Any,
+) -> EvalEpisode:
+    """
+    Run one evaluation episode: reset, act in eval mode until terminated or truncated.
+
+    The evaluation memory carries over from the previous episode and N̂ is untouched (spec §4.6).
+    ``seed`` seeds the reset (None: the env's generator goes on); ``see`` is what the actor sees
+    of an observation (default ``observer(actor.cfg, env)``); ``on_observation(t, obs)`` is called
+    with the env's own observation before decision t (a renderer keeps frames there); ``budget``
+    goes to ``Actor.act`` (``max_steps``, ``min_steps``, ``threshold``). The return is summed step
+    by step in episode order.
+    """
+    see = see or observer(actor.cfg, env)
+    obs = env.reset(seed=seed)
+    seen, done, ret = see(obs, True), False, 0.0
+    rewards: list[float] = []
+    steps: list[int] = []
+    while not done:
+        if on_observation is not None:
+            on_observation(len(rewards), obs)
+        action, info = actor.act(seen, 'eval', **budget)
+        obs, r, term, trunc = env.step(action)
+        seen = see(obs, False)
+        ret, done = ret + r, term or trunc
+        rewards.append(r)
+        steps.append(info.steps)
+    return EvalEpisode(ret, len(rewards), rewards, steps)
+
+
 def evaluate(agent: Agent, env: Env, episodes: int) -> tuple[float, float, float]:
-    """Evaluate with the eval memory, N̂ untouched (spec §4.6): mean, std return, mean length."""
-    returns, lengths = [], []
+    """Evaluate on ``episodes`` episodes (``run_episode``): mean and std return, mean length."""
     see = observer(agent.actor.cfg, env)
-    for _ in range(episodes):
-        obs, done, ret, n = env.reset(), False, 0.0, 0
-        obs = see(obs, True)
-        while not done:
-            action, _ = agent.actor.act(obs, 'eval')
-            obs, r, term, trunc = env.step(action)
-            obs = see(obs, False)
-            ret, n, done = ret + r, n + 1, term or trunc
-        returns.append(ret)
-        lengths.append(n)
+    eps = [run_episode(agent.actor, env, see=see) for _ in range(episodes)]
+    returns, lengths = [e.ret for e in eps], [e.length for e in eps]
     return float(np.mean(returns)), float(np.std(returns)), float(np.mean(lengths))
 
 

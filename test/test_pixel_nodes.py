@@ -47,23 +47,13 @@ EPISODES, LIMIT = 2, 40  # 20 agent steps an episode (action repeat 2)
 
 REFERENCE = """
 import json, sys
-import numpy as np
 from sspg_ros.core.checkpoint import load_actor
-from sspg_ros.core.pixels import FrameStack
 from sspg_ros.envs import make_env
+from sspg_ros.training import run_episode
 actor, _ = load_actor(sys.argv[1])
 env = make_env('dmc:cartpole-balance', 40, actor.cfg)
-stack, returns = FrameStack(actor.cfg.pixels.frame_stack), []
-frame = env.reset(seed=3)
-for _ in range(2):
-    obs, ret, done = stack.reset(frame), 0.0, False
-    while not done:
-        a, _ = actor.act(obs, 'eval', max_steps=4, min_steps=2, threshold=1.1)
-        frame, r, term, trunc = env.step(a)
-        ret, done = ret + r, term or trunc
-        obs = stack.push(frame)
-    returns.append(ret)
-    frame = env.reset()
+returns = [run_episode(actor, env, seed=3 if i == 0 else None, max_steps=4, min_steps=2,
+                       threshold=1.1).ret for i in range(2)]
 print(json.dumps(returns))
 """
 
