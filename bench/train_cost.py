@@ -65,6 +65,7 @@ from sspg_ros.core.networks import (
     BTPolicy, CriticEnsemble, LOG_STD_MAX, LOG_STD_MIN, MLPEnsemble,
 )
 from sspg_ros.core.replay import Batch, ReplayBuffer
+from sspg_ros.data.transition import Transition
 from sspg_ros.envs import make_env
 import torch
 from torch import nn, Tensor
@@ -255,7 +256,7 @@ class SSPGLoop:
         for _ in range(steps):
             action, _ = actor.act(self.obs, 'explore')
             nxt, r, term, trunc = self.env.step(action)
-            learner.add(self.obs, action, r, nxt, term, trunc)
+            learner.add(Transition(self.obs, action, r, nxt, term, trunc, 0, 0))  # as the CLI adds
             learner.update()
             self.obs = self.env.reset() if term or trunc else nxt
 

@@ -24,6 +24,7 @@ from sspg_ros.core.actor import Actor
 from sspg_ros.core.agent import Agent
 from sspg_ros.core.learner import Learner
 from sspg_ros.core.pixels import FrameStack
+from sspg_ros.data.transition import Transition
 from sspg_ros.envs import Env, make_env
 from sspg_ros.errors import output_dir
 import torch
@@ -211,7 +212,8 @@ class Trainer:
                 action, _ = actor.act(self.seen, 'explore')
             next_obs, reward, term, trunc = self.env.step(action)
             # the actor in this process has already counted its decision into N̂
-            learner.add(self.obs, action, reward, next_obs, term, trunc)
+            learner.add(Transition(self.obs, action, reward, next_obs, term, trunc, st.episodes,
+                                   st.episode_length))
             learner.update()
             self.obs = next_obs
             self.seen = self.see(next_obs, False)

@@ -14,6 +14,7 @@ from sspg_ros.config import ConfigError, load_config
 from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.core.learner import Learner
 from sspg_ros.core.reasoning import StepsEstimator
+from sspg_ros.data.transition import Transition
 from sspg_ros.envs import make_env
 from sspg_ros.train import main as train_main
 import torch
@@ -37,7 +38,7 @@ def _run(learner, env, steps):
         else:
             action, _ = learner.actor.act(obs, 'explore')
         nxt, r, term, trunc = env.step(action)
-        learner.add(obs, action, r, nxt, term, trunc)
+        learner.add(Transition(obs, action, r, nxt, term, trunc, 0, t))
         learner.update()
         obs = env.reset() if term or trunc else nxt
 
@@ -47,13 +48,13 @@ def test_n_hat_follows_the_step_counts_that_come_with_the_transitions():
     ref = StepsEstimator(learner.cfg.reasoning.initial_steps, learner.cfg.reasoning.steps_decay)
     rng = np.random.default_rng(1)
     o, a = np.zeros(4), np.zeros(1)
-    for k in rng.integers(2, 12, size=300):
-        learner.add(o, a, 0.0, o, False, False, int(k))
+    for i, k in enumerate(rng.integers(2, 12, size=300)):
+        learner.add(Transition(o, a, 0.0, o, False, False, 0, i, int(k)))
         ref.update(int(k))
     # None (an older bag, or the in-process actor already counted it) and 0 (no exploration
     # decision) leave N̂ alone
-    learner.add(o, a, 0.0, o, False, False, None)
-    learner.add(o, a, 0.0, o, False, False, 0)
+    learner.add(Transition(o, a, 0.0, o, False, False, 0, 300, None))
+    learner.add(Transition(o, a, 0.0, o, False, False, 0, 301, 0))
     assert learner.steps.mean == ref.mean and learner.steps.mean != 4.0
     assert learner.steps.train_length == math.ceil(ref.mean)
     # the schedule is the CLI's: UTD 1 from learning_starts (50) on

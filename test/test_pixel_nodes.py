@@ -66,7 +66,8 @@ def _pixel_checkpoint(path: Path) -> Path:
     frame = rng.integers(0, 256, (3, SIZE, SIZE), dtype=np.uint8)
     for t in range(30):
         nxt = rng.integers(0, 256, (3, SIZE, SIZE), dtype=np.uint8)
-        learner.add(frame, rng.uniform(-1, 1, 1), float(rng.random()), nxt, False, t == 29)
+        learner.add(transition.Transition(frame, rng.uniform(-1, 1, 1), float(rng.random()), nxt,
+                                          False, t == 29, 0, t))
         frame = nxt
     for _ in range(3):
         learner.agent.update(learner.sample(), True)

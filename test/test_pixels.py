@@ -304,7 +304,8 @@ def test_sspg_learns_a_pixel_bandit_through_its_encoder():
             a = rng.uniform(-1, 1, 1)
         else:
             a, _ = learner.actor.act(frame, 'explore')
-        learner.add(frame, a, -abs(float(a[0]) - x), _frame(0), True, False)
+        learner.add(transition.Transition(frame, a, -abs(float(a[0]) - x), _frame(0), True, False,
+                                          step, 0))
         learner.update()
     xs = np.linspace(-0.9, 0.9, 10)
     acts = np.array([learner.actor.act(_dot_frame(x), 'eval')[0][0] for x in xs])

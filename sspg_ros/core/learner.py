@@ -36,6 +36,7 @@ from sspg_ros.core.checkpoint import (
 from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.reasoning import StepsEstimator
 from sspg_ros.core.replay import Batch, FrameReplay, ReplayBuffer
+from sspg_ros.data.transition import Transition
 import torch
 
 
@@ -119,34 +120,28 @@ class Learner:
 
     # ----- experience in -----
 
-    def add(
-        self,
-        obs: np.ndarray,
-        action: np.ndarray,
-        reward: float,
-        next_obs: np.ndarray,
-        terminated: bool,
-        truncated: bool,
-        reasoning_steps: int | None = None,
-    ) -> None:
+    def add(self, t: Transition) -> None:
         """
-        Store one transition and earn its updates.
+        Store one transition record and earn its updates.
 
-        ``reasoning_steps`` is the step count of the exploration decision that chose ``action``,
-        from an actor in another process: N̂ takes it as the actor did (spec §5.2). None or 0: N̂
-        is left alone (an in-process actor already counted it, or no exploration decision chose
-        the action: warm-up, evaluation, a held safe action).
+        ``t.reasoning_steps`` is the step count of the exploration decision that chose
+        ``t.action``, from an actor in another process: N̂ takes it as the actor did (spec §5.2).
+        None or 0: N̂ is left alone (an in-process actor already counted it, or no exploration
+        decision chose the action: warm-up, evaluation, a held safe action). ``t.episode`` and
+        ``t.step`` are not read.
 
-        On a pixel task ``obs`` and ``next_obs`` are single camera frames [3, H, W] (uint8); the
-        replay stacks them (``FrameReplay``).
+        On a pixel task ``t.observation`` and ``t.next_observation`` are single camera frames
+        [3, H, W] (uint8); the replay stacks them (``FrameReplay``).
         """
-        self.replay.add(obs, action, reward, next_obs, terminated, truncated)
-        if reasoning_steps and self.cfg.reasoning.fixed_steps is None:
-            self.steps.update(int(reasoning_steps))
-        s, t = self.schedule, self.cfg.train
+        self.replay.add(
+            t.observation, t.action, t.reward, t.next_observation, t.terminated, t.truncated
+        )
+        if t.reasoning_steps and self.cfg.reasoning.fixed_steps is None:
+            self.steps.update(int(t.reasoning_steps))
+        s, c = self.schedule, self.cfg.train
         s.transitions += 1
-        if s.transitions >= self.learning_starts and s.transitions % t.update_every == 0:
-            s.budget += t.updates_per_step
+        if s.transitions >= self.learning_starts and s.transitions % c.update_every == 0:
+            s.budget += c.updates_per_step
 
     def ready(self) -> bool:
         """Tell whether the replay holds ``learning_starts`` transitions (and one at least)."""

@@ -122,7 +122,7 @@ class BagFeed:
             rows.append(t)
         lr = self._learner_for(spec)
         for t in rows:
-            self._add(t)
+            lr.add(t)
         if any(t.reasoning_steps is None for t in rows):
             self.log(
                 f'{path}: records without reasoning_steps (recorded before sspg_ros carried '
@@ -165,8 +165,7 @@ class BagFeed:
                 f'{where}: record with observation size {len(t.observation)} and action size '
                 f'{len(t.action)}; {spec.task} has {spec.obs_dim} and {spec.action_dim}'
             )
-        self._learner_for(spec)
-        self._add(t)
+        self._learner_for(spec).add(t)
         self.summary.transitions += 1
 
     def _learner_for(self, spec: EnvSpec) -> Learner:
@@ -176,13 +175,6 @@ class BagFeed:
                 self.cfg, spec, learning_starts=self.learning_starts, device=self.device
             )
         return self.learner
-
-    def _add(self, t: Transition) -> None:
-        assert self.learner is not None
-        self.learner.add(
-            t.observation, t.action, t.reward, t.next_observation, t.terminated, t.truncated,
-            t.reasoning_steps,
-        )
 
     def _check_task(self, spec: EnvSpec, where: str) -> None:
         """Refuse experience of another task than the learner's, naming ``where``."""
