@@ -16,6 +16,7 @@ from sspg_ros.core.learner import Learner
 from sspg_ros.core.reasoning import StepsEstimator
 from sspg_ros.data.transition import Transition
 from sspg_ros.envs import make_env
+from sspg_ros.errors import InputError
 from sspg_ros.train import main as train_main
 import torch
 
@@ -59,6 +60,31 @@ def test_n_hat_follows_the_step_counts_that_come_with_the_transitions():
     assert learner.steps.train_length == math.ceil(ref.mean)
     # the schedule is the CLI's: UTD 1 from learning_starts (50) on
     assert learner.schedule.transitions == 302 and learner.schedule.budget == 302 - 49
+
+
+def test_a_total_of_updates_wins_over_what_the_transitions_earned():
+    learner = Learner(_cfg(), make_env(TASK).spec)
+    o, a = np.zeros(4), np.zeros(1)
+
+    def add(n):
+        for _ in range(n):
+            learner.add(Transition(o, a, 0.0, o, False, False, 0, 0))
+
+    add(100)
+    assert learner.schedule.budget == 100 - 49  # earned: UTD 1 from learning_starts (50) on
+    learner.set_total_updates(20)  # fewer than earned
+    assert learner.schedule.budget == 20 and learner.update(5) == 5
+    add(10)  # later transitions earn nothing; they are counted
+    assert learner.schedule.budget == 15 and learner.schedule.transitions == 110
+    learner.set_total_updates(20)  # again: nothing changes
+    assert learner.schedule.budget == 15 and learner.update() == 15
+    assert learner.num_updates == 20 and learner.update() == 0
+    learner.set_total_updates(80)  # more than earned (61): the updates run count towards it
+    assert learner.schedule.budget == 60
+    learner.set_total_updates(10)  # fewer than already run
+    assert learner.schedule.budget == 0 and learner.update() == 0
+    with pytest.raises(InputError, match='-1'):
+        learner.set_total_updates(-1)
 
 
 def test_acting_from_a_cpu_copy_changes_nothing():

@@ -37,6 +37,7 @@ from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.reasoning import StepsEstimator
 from sspg_ros.core.replay import Batch, FrameReplay, ReplayBuffer
 from sspg_ros.data.transition import Transition
+from sspg_ros.errors import InputError
 import torch
 
 
@@ -101,6 +102,7 @@ class Learner:
         self.learning_starts = t.learning_starts if learning_starts is None else learning_starts
         self.delay = t.actor_delay or max(1, t.updates_per_step)
         self.schedule = Schedule()
+        self.total_updates: int | None = None  # set_total_updates: the total wins
         self.metrics: dict[str, float] = {}
 
     @property
@@ -140,8 +142,27 @@ class Learner:
             self.steps.update(int(t.reasoning_steps))
         s, c = self.schedule, self.cfg.train
         s.transitions += 1
-        if s.transitions >= self.learning_starts and s.transitions % c.update_every == 0:
+        if (
+            s.transitions >= self.learning_starts and s.transitions % c.update_every == 0
+            and self.total_updates is None
+        ):
             s.budget += c.updates_per_step
+
+    def set_total_updates(self, total: int) -> None:
+        """
+        Run ``total`` critic updates in all, whatever the transitions earned (one-shot training).
+
+        From this call on the budget is what is left of ``total``: ``total - num_updates``, or 0
+        once that many have run. That is more than the transitions earned or fewer, and
+        transitions added later earn nothing (``schedule.transitions`` still counts them). Updates
+        already run count towards the total; calling it again with the same total changes nothing.
+        The total is the caller's and is not stored in the checkpoint: a resumed learner earns by
+        its transitions again until this is called again. Raises InputError for a negative total.
+        """
+        if total < 0:
+            raise InputError(f'total updates {total}: must be >= 0')
+        self.total_updates = int(total)
+        self.schedule.budget = max(0, self.total_updates - self.num_updates)
 
     def ready(self) -> bool:
         """Tell whether the replay holds ``learning_starts`` transitions (and one at least)."""
