@@ -206,7 +206,7 @@ class Trainer:
         stop = False
         while st.env_steps < t.total_steps and not stop:
             if st.env_steps < t.random_steps:
-                # warm-up draws share the batch sampler's generator (as they always have)
+                # warm-up draws share the batch sampler's generator (core.learner.warmup_generator)
                 action = actor.random_action(learner.rng)
             else:
                 action, _ = actor.act(self.seen, 'explore')

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from sspg_ros.config import ConfigError, load_config
 from sspg_ros.core.checkpoint import load_actor
-from sspg_ros.core.learner import Learner
+from sspg_ros.core.learner import Learner, warmup_generator
 from sspg_ros.core.reasoning import StepsEstimator
 from sspg_ros.data.transition import Transition
 from sspg_ros.envs import make_env
@@ -85,6 +85,17 @@ def test_a_total_of_updates_wins_over_what_the_transitions_earned():
     assert learner.schedule.budget == 0 and learner.update() == 0
     with pytest.raises(InputError, match='-1'):
         learner.set_total_updates(-1)
+
+
+def test_the_warm_up_generator_is_the_batch_samplers_and_gives_the_clis_draws():
+    cfg = _cfg()
+    learner = Learner(cfg, make_env(TASK).spec)
+    assert learner.rng.bit_generator.state == warmup_generator(cfg).bit_generator.state
+    _run(learner, make_env(TASK), 30)  # all warm-up (random_steps 50): no batch drawn
+    fresh = warmup_generator(cfg)  # what a policy node acting the warm-up draws from
+    draws = [learner.actor.random_action(fresh) for _ in range(30)]
+    stored = learner.replay.data['action'][:30]
+    assert np.array_equal(stored, np.array(draws, dtype=stored.dtype))
 
 
 def test_acting_from_a_cpu_copy_changes_nothing():

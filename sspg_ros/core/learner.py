@@ -56,6 +56,18 @@ def resolve_device(name: str) -> torch.device:
     return device
 
 
+def warmup_generator(cfg: Config) -> np.random.Generator:
+    """
+    Return the generator of batch sampling and of the CLI's warm-up draws (spec §4.5).
+
+    Seeded ``train.seed + 3``. The learner samples its batches from one (``Learner.rng``), and the
+    training CLI draws its ``train.random_steps`` uniform warm-up actions from that same one, so
+    the warm-up and the batches share a stream. A policy node that acts the warm-up in another
+    process draws it from a fresh one: its warm-up actions are the CLI's.
+    """
+    return np.random.default_rng(cfg.train.seed + 3)
+
+
 @dataclass
 class Schedule:
     """How many transitions came in and how many earned critic updates have not run yet."""
@@ -97,7 +109,7 @@ class Learner:
                                       cfg.pixels.frame_stack, cfg.agent.n_step, cfg.agent.gamma)
         else:
             self.replay = ReplayBuffer(cfg.train.replay_size, spec.obs_dim, spec.action_dim)
-        self.rng = np.random.default_rng(cfg.train.seed + 3)  # samples the batches
+        self.rng = warmup_generator(cfg)  # samples the batches (and the CLI's warm-up)
         t = cfg.train
         self.learning_starts = t.learning_starts if learning_starts is None else learning_starts
         self.delay = t.actor_delay or max(1, t.updates_per_step)
