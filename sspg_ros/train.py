@@ -73,13 +73,16 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.fresh and args.out.exists():
         shutil.rmtree(args.out)
-    from sspg_ros.errors import SspgError
+    from sspg_ros.errors import RunError, SspgError
     from sspg_ros.training import Trainer
 
     try:
         trainer = Trainer(cfg, args.out)
         rows = trainer.run(progress=not args.no_progress)
-    except (SspgError, FloatingPointError) as e:
+    except (RunError, FloatingPointError) as e:  # the run failed on the way (diverged, NaN)
+        print(f'sspg_train: error: {e}', file=sys.stderr)
+        return 1
+    except SspgError as e:
         print(f'sspg_train: error: {e}', file=sys.stderr)
         return 2
     best = max((float(r['eval_return']) for r in rows), default=math.nan)

@@ -26,7 +26,7 @@ from sspg_ros.core.learner import Learner
 from sspg_ros.core.pixels import FrameStack
 from sspg_ros.data.transition import Transition
 from sspg_ros.envs import Env, make_env
-from sspg_ros.errors import output_dir
+from sspg_ros.errors import output_dir, RunError
 import torch
 
 # settings a resumed run may change (extend a run, or stop it at a threshold)
@@ -239,7 +239,7 @@ class Trainer:
                     self.obs = self.env.reset()
                     self.seen = self.see(self.obs, True)
             if not math.isfinite(reward):
-                raise RuntimeError(f'non-finite reward {reward} at env step {st.env_steps}')
+                raise RunError(f'non-finite reward {reward} at env step {st.env_steps}')
         st.wall_s = wall0 + time.perf_counter() - start
         if not self.rows or int(self.rows[-1]['env_steps']) != st.env_steps:
             self._evaluate(bar)  # a run always ends with an evaluation row

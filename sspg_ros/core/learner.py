@@ -37,7 +37,7 @@ from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.reasoning import StepsEstimator
 from sspg_ros.core.replay import Batch, FrameReplay, ReplayBuffer
 from sspg_ros.data.transition import Transition
-from sspg_ros.errors import InputError
+from sspg_ros.errors import InputError, RunError
 import torch
 
 
@@ -54,6 +54,10 @@ def resolve_device(name: str) -> torch.device:
                 f'train.device={name!r}: only {torch.cuda.device_count()} CUDA device(s)'
             )
     return device
+
+
+class DivergedError(RunError, FloatingPointError):
+    """An update yielded a non-finite loss or temperature; the message names which."""
 
 
 def warmup_generator(cfg: Config) -> np.random.Generator:
@@ -193,7 +197,8 @@ class Learner:
         """
         Run up to ``n`` earned updates (all of them if None); return how many ran.
 
-        Raises FloatingPointError naming the loss when an update yields a non-finite value.
+        Raises DivergedError (a FloatingPointError) naming the loss when an update yields a
+        non-finite value.
         """
         agent, s = self.agent, self.schedule
         todo = s.budget if n is None else min(n, s.budget)
@@ -207,7 +212,7 @@ class Learner:
             self.metrics.update(as_numpy_metrics(metrics))
             for k, v in self.metrics.items():
                 if not math.isfinite(v):
-                    raise FloatingPointError(f'update {agent.num_updates}: {k} = {v}')
+                    raise DivergedError(f'update {agent.num_updates}: {k} = {v}')
         return todo
 
     # ----- checkpoints -----

@@ -18,6 +18,10 @@ class UnknownTaskError(SspgError, ValueError):
     """A task id that no backend knows."""
 
 
+class RenderError(SspgError, NotImplementedError):
+    """A task that does not render frames."""
+
+
 class Env(abc.ABC):
     """A single continuous-control task with symmetric action bounds."""
 
@@ -43,7 +47,7 @@ class Env(abc.ABC):
 
     def render(self) -> np.ndarray:
         """Return an RGB frame [H, W, 3] (needs MUJOCO_GL=egl headless)."""
-        raise NotImplementedError(f'{self.spec.task} does not render')
+        raise RenderError(f'{self.spec.task} does not render')
 
     def close(self) -> None:
         """Release simulator resources."""
