@@ -14,7 +14,7 @@ import math
 from pathlib import Path
 import threading
 import time
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from sspg_ros.data.transition import parse_tag
@@ -76,6 +76,16 @@ class Budget:
                 f'num_chains={self.num_chains} must be >= 2 (the PSRF needs 2 chains), or 0 '
                 "for the checkpoint's"
             )
+
+    @classmethod
+    def checked(cls, values: dict[str, Any]) -> tuple['Budget', str | None]:
+        """Return the budget of ``values``, or the default one and the line that says why."""
+        try:
+            budget = cls(**values)
+            budget.validate()
+        except (ValueError, TypeError) as e:
+            return cls(), f'reasoning budget {values} refused ({e}); using the defaults'
+        return budget, None
 
     def replace(self, **changes: object) -> 'Budget':
         """Return a validated copy with changes."""
