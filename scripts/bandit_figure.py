@@ -26,7 +26,7 @@ from sspg_ros.config import agent_config, load_config
 from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.core.distributions import tanh_gaussian_log_prob
 from sspg_ros.envs.bandit import PositionalBandit
-from sspg_ros.training import Trainer
+from sspg_ros.training import TrainingRun
 import torch
 
 READOUT_HEADER = ('goals,seed,total_steps,env_steps,shares,min_share,mean_distance,'
@@ -46,7 +46,7 @@ def read_out(checkpoint: Path, n: int = 400) -> str:
             f'{env.maxent_mean_distance(cfg.agent.init_alpha):.3f}\n')
 
 
-def record_readouts(trainer: Trainer, csv: Path) -> None:
+def record_readouts(trainer: TrainingRun, csv: Path) -> None:
     """Make ``trainer`` append ``read_out`` of each checkpoint it writes to ``csv``, once each."""
     save, t = trainer.save, trainer.cfg.train
     run = (str(len(PositionalBandit.from_id(t.env).goals)), str(t.seed), str(t.total_steps))
@@ -112,7 +112,7 @@ def sample_actions(algo: str, goals: int, seed: int, out: Path, n: int = 400,
         cfg = cfg.replace('reasoning', eval_action='sample')
     run_dir = (out / f'{algo}_{goals}goal_seed{seed}'
                / f'alpha{cfg.agent.init_alpha:g}_steps{cfg.train.total_steps}')
-    trainer = Trainer(cfg, run_dir, resume=steps is not None, log=lambda s: None)
+    trainer = TrainingRun(cfg, run_dir, resume=steps is not None, log=lambda s: None)
     if readouts is not None:
         record_readouts(trainer, readouts)
     trainer.run(progress=False)

@@ -6,7 +6,7 @@ Learning curves of groups of runs (each a ``metrics.csv``) on one plot, a colour
         --group 'SB3 SAC=runs/sb3/dmc_cartpole-balance_seed*' --out docs/figures/curves_dmc.png
 
 Reads the columns ``env_steps`` and ``eval_return`` (what ``sspg_ros.train`` and
-``sspg_ros.baselines.sb3_sac`` write). ``--threshold`` draws the stopping return as a dashed line.
+``sspg_ros.research.sb3_sac`` write). ``--threshold`` draws the stopping return as a dashed line.
 """
 
 from __future__ import annotations

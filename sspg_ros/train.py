@@ -74,10 +74,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.fresh and args.out.exists():
         shutil.rmtree(args.out)
     from sspg_ros.errors import RunError, SspgError
-    from sspg_ros.training import Trainer
+    from sspg_ros.training import TrainingRun
 
     try:
-        trainer = Trainer(cfg, args.out)
+        trainer = TrainingRun(cfg, args.out)
         rows = trainer.run(progress=not args.no_progress)
     except (RunError, FloatingPointError) as e:  # the run failed on the way (diverged, NaN)
         print(f'sspg_train: error: {e}', file=sys.stderr)

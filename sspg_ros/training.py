@@ -126,7 +126,7 @@ def evaluate(agent: Agent, env: Env, episodes: int) -> tuple[float, float, float
     return float(np.mean(returns)), float(np.std(returns)), float(np.mean(lengths))
 
 
-class Trainer:
+class TrainingRun:
     """Owns the env and logs of one run directory; the learner (``core.learner``) does the rest."""
 
     def __init__(

@@ -21,6 +21,8 @@ from sspg_ros.data.bag.writer import BagWriter
 from std_msgs.msg import String
 import torch
 
+SWEEP, REPORT = 'python -m sspg_ros.research.sweep', 'python -m sspg_ros.research.report'
+
 
 def _files(root: Path) -> dict[str, Path]:
     """Make the bad inputs: a text file, an empty file, a full directory, a cut bag, bad YAML."""
@@ -89,15 +91,11 @@ def _cases(f: dict[str, Path]) -> dict[str, tuple[list[str], dict, str]]:
         'train_out_empty': (['python -m sspg_ros.train', '--out', ''], {}, "''"),
         'train_bad_yaml': (['python -m sspg_ros.train', '--config', str(f['bad_yaml']),
                             '--out', full], {}, str(f['bad_yaml'])),
-        'sweep_bad_yaml': (['python -m sspg_ros.sweep', str(f['bad_yaml']), '--list'], {},
-                           str(f['bad_yaml'])),
-        'sweep_missing': (['python -m sspg_ros.sweep', '/nonexistent.yaml', '--list'], {},
-                          '/nonexistent.yaml'),
-        'report_not_a_sweep': (['python -m sspg_ros.report', full, '--out', full + '/r'], {},
-                               full),
-        'report_missing_experiment': (['python -m sspg_ros.report', full, '--out', full + '/r',
-                                       '--experiment', '/nonexistent.yaml'], {},
-                                      '/nonexistent.yaml'),
+        'sweep_bad_yaml': ([SWEEP, str(f['bad_yaml']), '--list'], {}, str(f['bad_yaml'])),
+        'sweep_missing': ([SWEEP, '/nonexistent.yaml', '--list'], {}, '/nonexistent.yaml'),
+        'report_not_a_sweep': ([REPORT, full, '--out', full + '/r'], {}, full),
+        'report_missing_experiment': ([REPORT, full, '--out', full + '/r', '--experiment',
+                                       '/nonexistent.yaml'], {}, '/nonexistent.yaml'),
     })
     return cases
 

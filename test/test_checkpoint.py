@@ -9,7 +9,7 @@ from sspg_ros.config import load_config
 from sspg_ros.core.checkpoint import CheckpointError, load_actor
 from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.learner import Learner
-from sspg_ros.training import Trainer
+from sspg_ros.training import TrainingRun
 import torch
 
 
@@ -30,7 +30,7 @@ def _cfg(steps=60, **train):
 @pytest.fixture(scope='module')
 def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp('run')
-    trainer = Trainer(_cfg(), out, resume=False, log=lambda s: None)
+    trainer = TrainingRun(_cfg(), out, resume=False, log=lambda s: None)
     trainer.run(progress=False)
     return trainer, out / 'checkpoint'
 
@@ -98,11 +98,11 @@ def test_corrupt_truncated_and_mismatched_files_are_refused(trained, tmp_path):
 
 
 def test_resume_continues_exactly(tmp_path):
-    straight = Trainer(_cfg(steps=80), tmp_path / 'a', resume=False, log=lambda s: None)
+    straight = TrainingRun(_cfg(steps=80), tmp_path / 'a', resume=False, log=lambda s: None)
     rows_a = straight.run(progress=False)
-    first = Trainer(_cfg(steps=40), tmp_path / 'b', resume=False, log=lambda s: None)
+    first = TrainingRun(_cfg(steps=40), tmp_path / 'b', resume=False, log=lambda s: None)
     first.run(progress=False)
-    resumed = Trainer(_cfg(steps=80), tmp_path / 'b', resume=True, log=lambda s: None)
+    resumed = TrainingRun(_cfg(steps=80), tmp_path / 'b', resume=True, log=lambda s: None)
     assert resumed.state.env_steps == 40
     rows_b = resumed.run(progress=False)
     assert [r['env_steps'] for r in rows_a] == [int(r['env_steps']) for r in rows_b]
@@ -114,10 +114,10 @@ def test_resume_continues_exactly(tmp_path):
 
 
 def test_resume_with_other_settings_is_refused(tmp_path):
-    Trainer(_cfg(steps=20), tmp_path, resume=False, log=lambda s: None).run(progress=False)
+    TrainingRun(_cfg(steps=20), tmp_path, resume=False, log=lambda s: None).run(progress=False)
     other = _cfg(steps=40).replace('agent', init_alpha=0.5)
     with pytest.raises(CheckpointError, match='agent.init_alpha'):
-        Trainer(other, tmp_path, resume=True, log=lambda s: None)
+        TrainingRun(other, tmp_path, resume=True, log=lambda s: None)
 
 
 def test_checkpoint_without_adam_eps_loads_and_resumes_with_the_keras_default(trained, tmp_path):

@@ -6,7 +6,7 @@ import numpy as np
 from sspg_ros.config import agent_config, load_config, NetworkConfig
 from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.core.networks import FlowPolicy
-from sspg_ros.training import Trainer
+from sspg_ros.training import TrainingRun
 import torch
 
 
@@ -49,7 +49,7 @@ def test_flow_sac_trains_and_its_checkpoint_acts_the_same(tmp_path):
     cfg = agent_config(load_config('config/bandit.yaml'), 'flow_sac')
     cfg = cfg.replace('agent', flow_hidden_dim=32).replace('train', total_steps=300,
                                                            eval_every=150)
-    trainer = Trainer(cfg, tmp_path / 'run', resume=False, log=lambda s: None)
+    trainer = TrainingRun(cfg, tmp_path / 'run', resume=False, log=lambda s: None)
     rows = trainer.run(progress=False)
     assert len(rows) == 2 and all(np.isfinite(float(r['eval_return'])) for r in rows)
     actor, _ = load_actor(tmp_path / 'run' / 'checkpoint')

@@ -25,7 +25,7 @@ from sspg_ros.envs import make_env
 from sspg_ros.envs.stepper import EnvStepper, run_episodes
 from sspg_ros.ros.messages import array_msg
 from sspg_ros.ros.qos import CONTROL_QOS, LATCHED_QOS, STATS_QOS
-from sspg_ros.training import Trainer
+from sspg_ros.training import TrainingRun
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 import torch
@@ -248,7 +248,7 @@ def _train(out, task):
         eval_every=20,
         eval_episodes=1,
     )
-    Trainer(cfg, out, resume=False, log=lambda s: None).run(progress=False)
+    TrainingRun(cfg, out, resume=False, log=lambda s: None).run(progress=False)
     return out / 'checkpoint'
 
 

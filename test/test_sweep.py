@@ -41,7 +41,7 @@ compare: [sspg, sac]
 
 def _sweep(exp: Path, out: Path) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, '-m', 'sspg_ros.sweep', str(exp), '--out', str(out)],
+        [sys.executable, '-m', 'sspg_ros.research.sweep', str(exp), '--out', str(out)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         start_new_session=True, env={**os.environ, 'RAY_USAGE_STATS_ENABLED': '0'},
     )
@@ -105,8 +105,9 @@ def test_report_writes_tables_and_figures(sweeps, tmp_path):
     exp, whole, *_ = sweeps
     out = tmp_path / 'tiny'
     res = subprocess.run(
-        [sys.executable, '-m', 'sspg_ros.report', str(whole), '--experiment', str(exp),
-         '--out', str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+        [sys.executable, '-m', 'sspg_ros.research.report', str(whole), '--experiment', str(exp),
+         '--out', str(out), '--reps', '2000'], cwd=ROOT, capture_output=True, text=True,
+        timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     text = (tmp_path / 'tiny.md').read_text()
     assert 'P(sspg > sac)' in text and '| InvertedPendulum-v5 | sspg | 1 |' in text
@@ -129,8 +130,8 @@ def test_a_shorter_sweep_of_the_same_runs_takes_their_prefix(sweeps, tmp_path):
     import dataclasses
     import json
 
-    from sspg_ros.sweep import load_experiment, reuse_prefix, trial_config
-    from sspg_ros.training import Trainer
+    from sspg_ros.research.sweep import load_experiment, reuse_prefix, trial_config
+    from sspg_ros.training import TrainingRun
 
     exp, whole, *_ = sweeps
     source = tmp_path / 'tiny_source.yaml'
@@ -139,15 +140,16 @@ def test_a_shorter_sweep_of_the_same_runs_takes_their_prefix(sweeps, tmp_path):
     short.write_text(EXPERIMENT.replace('name: tiny', 'name: short')
                      .replace('steps: 1500', 'steps: 1000') + f'reuse: {source}\n')
     out = tmp_path / 'short'
-    listed = subprocess.run([sys.executable, '-m', 'sspg_ros.sweep', str(short), '--out', str(out),
-                             '--list'], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    listed = subprocess.run([sys.executable, '-m', 'sspg_ros.research.sweep', str(short),
+                             '--out', str(out), '--list'],
+                            cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert listed.stdout.count(': reusable (the first 1000 env steps of') == 2, listed.stdout
     log = _finish(_sweep(short, out))
     assert '2 finished, 0 to run' in log and log.count('not run again') == 2, log
     # the reused prefix is what a 1000-step run of that config writes
     trial = next(t for t in load_experiment(short, out).trials if t.agent == 'sspg')
     real = tmp_path / 'real'
-    Trainer(trial_config(trial), real, log=lambda _: None).run(progress=False)
+    TrainingRun(trial_config(trial), real, log=lambda _: None).run(progress=False)
     got = _rows(out / trial.name / 'metrics.csv')
     assert len(got) == 1000 // 250 and got == _rows(real / 'metrics.csv')
     source_bytes = (whole / trial.name / 'metrics.csv').read_bytes()
@@ -163,20 +165,23 @@ def test_a_shorter_sweep_of_the_same_runs_takes_their_prefix(sweeps, tmp_path):
     assert not (tmp_path / 'x').exists()
 
 
+REPS = 4000  # resamples per interval here (the shipped reports use report.REPS)
+
+
 def test_iqm_and_its_interval_against_a_hand_computed_case():
-    from sspg_ros.report import interval, iqm
+    from sspg_ros.research.report import interval, iqm
     from rliable import metrics
 
     # 8 runs of one task: the IQM drops the lowest and highest two, mean(3, 4, 5, 6) = 4.5
     runs = np.array([[1.0], [2.0], [3.0], [4.0], [5.0], [6.0], [7.0], [100.0]])
     assert iqm(runs) == pytest.approx(4.5)
     # identical runs leave the bootstrap nothing to vary: the interval is the point
-    (p, ci), = interval({'a': np.full((5, 2), 0.7)}, metrics.aggregate_iqm).values()
+    (p, ci), = interval({'a': np.full((5, 2), 0.7)}, metrics.aggregate_iqm, reps=REPS).values()
     assert float(p) == pytest.approx(0.7) and np.allclose(ci, 0.7)
     # a stratified bootstrap by hand (resample runs within each task) gives the same interval
     rng = np.random.default_rng(0)
     scores = rng.normal(size=(6, 3)) + np.array([0.0, 1.0, 2.0])
-    (p, ci), = interval({'a': scores}, metrics.aggregate_iqm).values()
+    (p, ci), = interval({'a': scores}, metrics.aggregate_iqm, reps=REPS).values()
     boot = []
     for _ in range(4000):
         idx = rng.integers(0, 6, size=(6, 3))
@@ -188,7 +193,7 @@ def test_iqm_and_its_interval_against_a_hand_computed_case():
     # from it), and the global generator is left as it was
     np.random.seed(123)
     before = np.random.get_state()
-    _, ci2 = interval({'a': scores}, metrics.aggregate_iqm)['a']
+    _, ci2 = interval({'a': scores}, metrics.aggregate_iqm, reps=REPS)['a']
     assert np.array_equal(ci, ci2)
     after = np.random.get_state()
     assert np.array_equal(before[1], after[1]) and before[2] == after[2]
@@ -196,13 +201,14 @@ def test_iqm_and_its_interval_against_a_hand_computed_case():
     pois = []
     for draws in (0, 7):
         np.random.rand(draws)
-        pois.append(interval({'x,y': (x, y)}, metrics.probability_of_improvement)['x,y'][1])
+        pois.append(interval({'x,y': (x, y)}, metrics.probability_of_improvement,
+                             reps=REPS)['x,y'][1])
     assert np.array_equal(*pois)
 
 
 def test_experiment_errors_name_the_key(tmp_path):
     from sspg_ros.config import ConfigError
-    from sspg_ros.sweep import load_experiment
+    from sspg_ros.research.sweep import load_experiment
 
     bad = tmp_path / 'bad.yaml'
     bad.write_text('name: x\nsteps: 10\ngrid: {agent: [ppo], task: Hopper-v5}\n')

@@ -23,7 +23,7 @@ from sspg_ros.data.pacing import PaidTracker, parse_progress
 from sspg_ros.envs import make_env
 from sspg_ros.ros.messages import labelled_msg
 from sspg_ros.ros.qos import LATCHED_QOS
-from sspg_ros.training import evaluate, Trainer
+from sspg_ros.training import evaluate, TrainingRun
 from std_msgs.msg import Float64, Float64MultiArray, Int32, String
 from test_bag_learning import _random_transitions, write_foreign_bag
 
@@ -244,7 +244,7 @@ def test_online_loop_learns_a_bandit_as_the_cli_does(install, domain, probe, pro
     bandit = 'bandit-3goal-2d'
     preset = str(install / 'share' / 'sspg_ros' / 'config' / 'bandit.yaml')
     cfg = load_config(preset)
-    cli = Trainer(cfg, tmp_path / 'cli', resume=False, log=lambda _: None)
+    cli = TrainingRun(cfg, tmp_path / 'cli', resume=False, log=lambda _: None)
     cli.run(progress=False)
     start = Learner(cfg, make_env(bandit).spec).save(tmp_path / 'untrained')
     announced = probe.subscribe(String, 'checkpoint', LATCHED_QOS)

@@ -9,11 +9,11 @@ import pytest
 from sspg_ros.config import Config, config_from_dict, ConfigError, load_config, sac_config
 from sspg_ros.envs import EnvError, make_env, UnknownTaskError
 from sspg_ros.envs.base import Env
-from sspg_ros.training import Trainer
+from sspg_ros.training import TrainingRun
 
 
 def _quiet(cfg, out):
-    return Trainer(cfg, out, resume=False, log=lambda s: None)
+    return TrainingRun(cfg, out, resume=False, log=lambda s: None)
 
 
 def test_two_seeded_runs_are_equal(tmp_path):

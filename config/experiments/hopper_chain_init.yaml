@@ -2,9 +2,9 @@
 # target_chain) against the replay action (the DMC code's replay_action). Hopper-v5, CPU preset, SSPG,
 # 3 seeds each to 50k env steps; the curves and N-hat (metrics.csv mean_steps) are the result.
 # target_chain is this preset's default, so its trials are the same runs as hopper_cpu's SSPG seeds 0-2:
-# `reuse` takes their first 50k env steps from there once those are finished (sspg_ros/sweep.py,
+# `reuse` takes their first 50k env steps from there once those are finished (sspg_ros/research/sweep.py,
 # reuse_prefix) rather than training them twice; only the replay_action trials run here.
-#   .venv/bin/python -m sspg_ros.sweep config/experiments/hopper_chain_init.yaml
+#   .venv/bin/python -m sspg_ros.research.sweep config/experiments/hopper_chain_init.yaml
 name: hopper_chain_init
 out: docs/results/sweeps/hopper_chain_init   # finished trials' small files are committed (.gitignore keeps the rest local)
 grid:

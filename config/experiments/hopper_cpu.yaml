@@ -2,8 +2,8 @@
 # SB3 SAC with its defaults (needs requirements-results.txt), 5 seeds each, 100k env steps, 10 evaluation
 # episodes every 1000 steps (the score of a run is the mean over its last 10 evaluations). About 2.5 h per
 # SSPG trial, 40 min per SAC trial and 30 min per SB3 trial on one core.
-#   .venv/bin/python -m sspg_ros.sweep config/experiments/hopper_cpu.yaml
-#   .venv/bin/python -m sspg_ros.report docs/results/sweeps/hopper_cpu --experiment config/experiments/hopper_cpu.yaml \
+#   .venv/bin/python -m sspg_ros.research.sweep config/experiments/hopper_cpu.yaml
+#   .venv/bin/python -m sspg_ros.research.report docs/results/sweeps/hopper_cpu --experiment config/experiments/hopper_cpu.yaml \
 #       --out docs/results/hopper_cpu
 name: hopper_cpu
 out: docs/results/sweeps/hopper_cpu   # finished trials' small files are committed (.gitignore keeps the rest local)

@@ -1,7 +1,7 @@
 # InvertedDoublePendulum-v5, CPU preset: SSPG, SAC on the same plumbing and SB3 SAC with its defaults
 # (needs requirements-results.txt), 5 seeds each, 20k env steps, 10 evaluation episodes every 1000 steps.
-#   .venv/bin/python -m sspg_ros.sweep config/experiments/idp_cpu.yaml
-#   .venv/bin/python -m sspg_ros.report docs/results/sweeps/idp_cpu --experiment config/experiments/idp_cpu.yaml \
+#   .venv/bin/python -m sspg_ros.research.sweep config/experiments/idp_cpu.yaml
+#   .venv/bin/python -m sspg_ros.research.report docs/results/sweeps/idp_cpu --experiment config/experiments/idp_cpu.yaml \
 #       --out docs/results/idp_cpu
 name: idp_cpu
 out: docs/results/sweeps/idp_cpu   # finished trials' small files are committed (.gitignore keeps the rest local)

@@ -1,6 +1,6 @@
 # InvertedPendulum-v5 with the paper's settings (10 critics, critic UTD 10): SSPG, SAC on the same plumbing
 # and SB3 SAC with its defaults, 5 seeds each, 20k env steps, 10 evaluation episodes every 1000 steps.
-#   .venv/bin/python -m sspg_ros.sweep config/experiments/ip_paper.yaml
+#   .venv/bin/python -m sspg_ros.research.sweep config/experiments/ip_paper.yaml
 name: ip_paper
 out: docs/results/sweeps/ip_paper   # finished trials' small files are committed (.gitignore keeps the rest local)
 grid:

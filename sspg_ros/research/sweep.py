@@ -1,10 +1,10 @@
 """
-Sweeps of training runs on Ray Tune: ``python -m sspg_ros.sweep EXPERIMENT.yaml``.
+Sweeps of training runs on Ray Tune: ``python -m sspg_ros.research.sweep EXPERIMENT.yaml``.
 
 An experiment file (``config/experiments/*.yaml``) names a grid of agents × tasks × presets ×
 seeds (× named variants of overrides), the env steps, an optional stop rule and config overrides;
 every grid point is one **trial**, and every trial is an ordinary run directory of the training
-CLI (``sspg_ros.training.Trainer``: ``metrics.csv``, ``checkpoint/``, resumable) under
+CLI (``sspg_ros.training.TrainingRun``: ``metrics.csv``, ``checkpoint/``, resumable) under
 ``OUT/<trial name>/``. Ray Tune schedules the
 trials, one CPU each: on this machine a local Ray with as many concurrent trials as there are CPUs
 (``--max-concurrent`` lowers it); ``--address`` points the same command at a running Ray cluster,
@@ -17,11 +17,11 @@ experiment state, so a sweep killed at any moment, the driver included, continue
 ``reuse: OTHER.yaml`` lets a shorter experiment take finished runs of a longer one instead of
 training them again: a trial whose config equals a finished trial's there in all but its length is
 that trial's first ``steps`` env steps (``reuse_prefix``; ``done.json`` names the source in
-``prefix_of``). ``agent: sb3_sac`` runs the SB3 reference (``sspg_ros.baselines.sb3_sac``, needs
+``prefix_of``). ``agent: sb3_sac`` runs the SB3 reference (``sspg_ros.research.sb3_sac``, needs
 ``requirements-results.txt``); SB3 has no resumable state here, so a killed SB3 trial starts over.
 
-Only this module imports Ray; the core and the nodes never do. ``python -m sspg_ros.report OUT``
-turns a sweep directory into tables and figures.
+Only this module imports Ray; the core and the nodes never do.
+``python -m sspg_ros.research.report OUT`` turns a sweep directory into tables and figures.
 """
 
 from __future__ import annotations
@@ -195,7 +195,7 @@ def run_trial(trial: Trial, out: Path) -> dict[str, Any]:
     (run_dir / TRIAL).write_text(json.dumps(dataclasses.asdict(trial), indent=1) + '\n')
     t0 = time.time()
     if trial.agent == 'sb3_sac':
-        from sspg_ros.baselines.sb3_sac import train as sb3_train
+        from sspg_ros.research.sb3_sac import train as sb3_train
 
         t = trial.overrides.get('train', {})
         sb3_train(trial.task, trial.seed, trial.steps, run_dir,
@@ -203,9 +203,9 @@ def run_trial(trial: Trial, out: Path) -> dict[str, Any]:
                   stop_at_return=trial.stop_at_return)
         wall = time.time() - t0
     else:
-        from sspg_ros.training import Trainer
+        from sspg_ros.training import TrainingRun
 
-        trainer = Trainer(trial_config(trial), run_dir, log=lambda _: None)
+        trainer = TrainingRun(trial_config(trial), run_dir, log=lambda _: None)
         trainer.run(progress=False)
         wall = trainer.state.wall_s
     return _write_done(run_dir, trial, wall)
@@ -223,7 +223,7 @@ def prefix_source(trial: Trial, source: Experiment) -> tuple[Path, list[str]] | 
     """
     Find a longer finished trial of ``source`` that trains the same run as ``trial``.
 
-    A run's first N env steps do not depend on how long it goes on: ``Trainer.run`` reads
+    A run's first N env steps do not depend on how long it goes on: ``TrainingRun.run`` reads
     ``train.total_steps`` only to stop, to skip the reset after the last episode and to add a
     final evaluation row when the last step is not an evaluation step, so its rows up to N are
     those a run of N steps writes (``test/test_sweep.py`` checks one against a real run). So when
@@ -332,7 +332,7 @@ def run_sweep(exp: Experiment, address: str | None = None, max_concurrent: int |
 
 def main(argv: list[str] | None = None) -> int:
     """Parse arguments and run the sweep."""
-    p = argparse.ArgumentParser(prog='python -m sspg_ros.sweep',
+    p = argparse.ArgumentParser(prog='python -m sspg_ros.research.sweep',
                                 description=(__doc__ or '').strip().splitlines()[0])
     p.add_argument('experiment', type=Path, help='experiment file, e.g. config/experiments/x.yaml')
     p.add_argument('--out', type=Path, help="sweep directory (default: the file's out key)")

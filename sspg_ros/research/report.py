@@ -1,9 +1,9 @@
 """
-Statistics over a sweep directory: ``python -m sspg_ros.report SWEEP_DIR --out docs/results/NAME``.
+Statistics over a sweep: ``python -m sspg_ros.research.report SWEEP_DIR --out docs/results/NAME``.
 
 Reads every trial of a sweep (``OUT/<trial>/trial.json`` and ``metrics.csv``, as
-``sspg_ros.sweep`` writes them) and reports what the field reports now (Agarwal et al., 2021,
-with ``rliable``):
+``sspg_ros.research.sweep`` writes them) and reports what the field reports now (Agarwal et al.,
+2021, with ``rliable``):
 
 - the **score of a run** is its mean evaluation return over its last ``--last-steps`` env steps
   (default 10k: 10 evaluations of 10 episodes at the experiment files' settings), not one
@@ -38,7 +38,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 from sspg_ros.errors import SspgError, UsageError
-from sspg_ros.sweep import DONE, load_experiment, TRIAL
+from sspg_ros.research.sweep import DONE, load_experiment, TRIAL
 
 REPS = 20_000
 
@@ -121,19 +121,25 @@ def _seeded(seed: int) -> Iterator[None]:
         np.random.set_state(state)
 
 
-def interval(score_dict: dict[str, Any], func: Callable, seed: int = 0) -> dict[str, tuple]:
+def interval(score_dict: dict[str, Any], func: Callable, seed: int = 0,
+             reps: int = REPS) -> dict[str, tuple]:
     """Point estimate and 95 % stratified-bootstrap interval per key (rliable), reproducibly."""
     from rliable import library as rly
 
     with _seeded(seed):
-        point, ci = rly.get_interval_estimates(score_dict, func, reps=REPS,
+        point, ci = rly.get_interval_estimates(score_dict, func, reps=reps,
                                                random_state=np.random.RandomState(seed))
     return {k: (np.asarray(point[k]), np.asarray(ci[k])) for k in point}
 
 
 def report(sweep: Path, out: Path, last_steps: int | None = None,
-           experiment: Path | None = None) -> dict[str, Any]:
-    """Compute every statistic and write the tables and figures; return the aggregate."""
+           experiment: Path | None = None, reps: int = REPS) -> dict[str, Any]:
+    """
+    Compute every statistic and write the tables and figures; return the aggregate.
+
+    ``reps``: bootstrap resamples per interval (the shipped reports use ``REPS``; fewer are
+    faster and coarser, as in the tests).
+    """
     from rliable import metrics
 
     exp = load_experiment(experiment, sweep) if experiment else None
@@ -166,7 +172,7 @@ def report(sweep: Path, out: Path, last_steps: int | None = None,
     for label, ts in groups:
         sd = {a: score_matrix(runs, a, ts, lambda r: r['normalised']) for a in agents}
         sd = {a: m for a, m in sd.items() if m.size}
-        est = interval(sd, agg)
+        est = interval(sd, agg, reps=reps)
         for a, (p, ci) in est.items():
             rows.append({'tasks': label, 'agent': a, 'runs_per_task': sd[a].shape[0],
                          'iqm': p[0], 'iqm_low': ci[0, 0], 'iqm_high': ci[1, 0],
@@ -180,7 +186,8 @@ def report(sweep: Path, out: Path, last_steps: int | None = None,
             x = score_matrix(runs, a, ts, lambda r: r['normalised'])
             y = score_matrix(runs, b, ts, lambda r: r['normalised'])
             if x.size and y.size:
-                est = interval({f'{a},{b}': (x, y)}, metrics.probability_of_improvement)
+                est = interval({f'{a},{b}': (x, y)}, metrics.probability_of_improvement,
+                               reps=reps)
                 p, ci = est[f'{a},{b}']
                 ci = np.ravel(ci)
                 poi.append({'tasks': label, 'pair': f'P({a} > {b})', 'p': float(np.ravel(p)[0]),
@@ -189,10 +196,10 @@ def report(sweep: Path, out: Path, last_steps: int | None = None,
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    _figures(runs, agents, tasks, norm, out)
+    _figures(runs, agents, tasks, norm, out, reps)
     _steps_figure(runs, tasks, out)
     _markdown(out, sweep, runs, rows, poi, last, exp is not None and bool(exp.normalise),
-              experiment)
+              experiment, reps)
     return {'aggregate': rows, 'probability_of_improvement': poi}
 
 
@@ -263,7 +270,7 @@ def _curves(runs: list[dict[str, Any]], agent: str, tasks: list[str],
 
 
 def _figures(runs: list[dict[str, Any]], agents: list[str], tasks: list[str], norm: Callable,
-             out: Path) -> None:
+             out: Path, reps: int = REPS) -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -279,7 +286,7 @@ def _figures(runs: list[dict[str, Any]], agents: list[str], tasks: list[str], no
             ok = ~np.isnan(m).any(axis=(0, 1))
             grid, m = grid[ok], m[..., ok]
             est = interval({agent: m}, lambda s: np.array(
-                [metrics.aggregate_iqm(s[..., j]) for j in range(s.shape[-1])]))
+                [metrics.aggregate_iqm(s[..., j]) for j in range(s.shape[-1])]), reps=reps)
             p, ci = est[agent]
             ax.plot(grid, p, label=f'{agent} (n={m.shape[0]})')
             ax.fill_between(grid, ci[0], ci[1], alpha=0.25)
@@ -309,14 +316,15 @@ def _figures(runs: list[dict[str, Any]], agents: list[str], tasks: list[str], no
 
 def _markdown(out: Path, sweep: Path, runs: list[dict[str, Any]], rows: list[dict[str, Any]],
               poi: list[dict[str, Any]], last: int, normalised: bool,
-              experiment: Path | None = None) -> None:
+              experiment: Path | None = None, reps: int = REPS) -> None:
     kind = 'normalised score' if normalised else 'score'
     exp_arg = f' --experiment {experiment}' if experiment else ''
+    exp_arg += f' --reps {reps}' if reps != REPS else ''
     lines = [f'# Sweep `{sweep.name}`', '',
              f'Score of a run: its mean evaluation return over its last {last} env steps. '
              f'IQM and mean of the {kind} with 95% stratified-bootstrap intervals (rliable, '
-             f'{REPS} resamples). Regenerate: `python -m sspg_ros.report {sweep}{exp_arg} '
-             f'--out {out}`.',
+             f'{reps} resamples). Regenerate: '
+             f'`python -m sspg_ros.research.report {sweep}{exp_arg} --out {out}`.',
              '', '| tasks | agent | runs | IQM [95% CI] | mean [95% CI] |',
              '|---|---|---|---|---|']
     for r in rows:
@@ -343,16 +351,19 @@ def _markdown(out: Path, sweep: Path, runs: list[dict[str, Any]], rows: list[dic
 
 def main(argv: list[str] | None = None) -> int:
     """Parse arguments and write the report."""
-    p = argparse.ArgumentParser(prog='python -m sspg_ros.report',
+    p = argparse.ArgumentParser(prog='python -m sspg_ros.research.report',
                                 description=(__doc__ or '').strip().splitlines()[0])
-    p.add_argument('sweep', type=Path, help='a sweep directory (python -m sspg_ros.sweep --out)')
+    p.add_argument('sweep', type=Path,
+                   help='a sweep directory (python -m sspg_ros.research.sweep --out)')
     p.add_argument('--out', type=Path, required=True, help='output prefix, e.g. docs/results/x')
     p.add_argument('--experiment', type=Path,
                    help='the experiment file (normalisation bounds, compare pair, score window)')
     p.add_argument('--last-steps', type=int, help='score window in env steps (default 10000)')
+    p.add_argument('--reps', type=int, default=REPS,
+                   help=f'bootstrap resamples per interval (default {REPS})')
     args = p.parse_args(argv)
     try:
-        res = report(args.sweep, args.out, args.last_steps, args.experiment)
+        res = report(args.sweep, args.out, args.last_steps, args.experiment, args.reps)
     except SspgError as e:
         print(f'sspg_report: error: {e}', file=sys.stderr)
         return 2

@@ -6,7 +6,7 @@ Evaluates every ``--eval-every`` env steps with ``--eval-episodes`` deterministi
 eval_return_std, wall_s`` (the columns ``scripts/compare_table.py`` reads), stopping at
 ``--stop-at-return``. Needs ``requirements-results.txt``; a sweep runs it with ``agent: sb3_sac``::
 
-    .venv/bin/python -m sspg_ros.baselines.sb3_sac --env InvertedPendulum-v5 --seed 0 \\
+    .venv/bin/python -m sspg_ros.research.sb3_sac --env InvertedPendulum-v5 --seed 0 \\
         --steps 30000 --stop-at-return 1000 --out runs/sb3/InvertedPendulum-v5_seed0
 
 ``--env dmc:<domain>-<task>`` runs a dm_control suite task through the project's own

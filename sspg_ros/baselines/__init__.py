@@ -1,1 +1,0 @@
-"""Reference baselines run through the same evaluation scheme (optional dependencies)."""
