@@ -57,7 +57,9 @@ def main() -> None:
     p.add_argument('--seconds', type=float, default=8.0)
     p.add_argument(
         '--sac-checkpoint', type=Path, default=Path('runs/ip_paper/sac_seed0/checkpoint'),
-        help='a trained SAC checkpoint (scripts/ip_runs.sh sac 0); untrained weights if absent '
+        help='a trained SAC checkpoint (python -m sspg_ros.train --agent sac --config '
+        'config/paper_mujoco.yaml --env InvertedPendulum-v5 --out runs/ip_paper/sac_seed0); '
+        'untrained weights if absent '
         '(its episodes then end every few steps, and the ROS row pays a reset each time)',
     )
     add_json_option(p, 'deploy_time')

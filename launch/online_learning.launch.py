@@ -16,10 +16,22 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, LogInfo, Shutdown
+from launch.actions import DeclareLaunchArgument, LogInfo, OpaqueFunction, Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
+from sspg_ros.errors import SspgError
+from sspg_ros.shipped import policy_for
+
+
+def check_pair(context):
+    """Refuse, before any node starts, a starting policy trained on another task than env's."""
+    env = LaunchConfiguration('env').perform(context)
+    try:
+        policy_for(env, LaunchConfiguration('checkpoint').perform(context))
+    except SspgError as e:  # launch prints the reason and exits non-zero
+        raise RuntimeError(f'online_learning.launch.py refused env:={env}: {e}') from None
+    return []
 
 
 def stop_the_loop(event, context):
@@ -75,6 +87,7 @@ def generate_launch_description():
             DeclareLaunchArgument(
                 'seed', default_value='0', description='seed of the simulator and the learner',
             ),
+            OpaqueFunction(function=check_pair),  # before any node: nothing starts if refused
             Node(
                 package='sspg_ros', executable='recorder', name='recorder',
                 on_exit=stop_the_loop,

@@ -1,9 +1,14 @@
 r"""
-Learning curves of groups of runs (each a ``metrics.csv``) on one plot, a colour per group.
+Learning curves of groups of runs on one plot, a colour per group.
+
+A run is a run directory (its ``metrics.csv``) or a CSV file of the same columns: the shipped
+curves in ``docs/results/`` are such files, so the figures regenerate from the repository::
 
     .venv/bin/python scripts/plot_curves.py --title 'dm_control cartpole-balance' \\
-        --group 'SSPG-lite=runs/dmc_cpu/sspg_seed*' --group 'SAC=runs/dmc_cpu/sac_seed*' \\
-        --group 'SB3 SAC=runs/sb3/dmc_cartpole-balance_seed*' --out docs/figures/curves_dmc.png
+        --threshold 900 --group 'SSPG-lite=docs/results/dmc_cpu_sspg_seed*.csv' \\
+        --group 'SAC=docs/results/dmc_cpu_sac_seed*.csv' \\
+        --group 'SB3 SAC=docs/results/sb3_sac_dmc_cartpole_balance_seed*.csv' \\
+        --out docs/figures/curves_dmc.png
 
 Reads the columns ``env_steps`` and ``eval_return`` (what ``sspg_ros.train`` and
 ``sspg_ros.research.sb3_sac`` write). ``--threshold`` draws the stopping return as a dashed line.
@@ -23,9 +28,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+def metrics_file(run: Path) -> Path:
+    """Return a run's CSV: the file itself, or ``metrics.csv`` in a run directory."""
+    return run if run.suffix == '.csv' else run / 'metrics.csv'
+
+
 def load(run: Path) -> tuple[np.ndarray, np.ndarray]:
     """Return (env_steps, eval_return) of one run."""
-    with open(run / 'metrics.csv', newline='') as fh:
+    with open(metrics_file(run), newline='') as fh:
         rows = [r for r in csv.DictReader(fh) if r.get('eval_return') not in (None, '', 'nan')]
     return (np.array([float(r['env_steps']) for r in rows]),
             np.array([float(r['eval_return']) for r in rows]))
@@ -42,9 +52,9 @@ def main() -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     for i, spec in enumerate(args.group):
         name, _, pattern = spec.partition('=')
-        runs = sorted(Path(r) for r in glob.glob(pattern) if (Path(r) / 'metrics.csv').is_file())
+        runs = sorted(Path(r) for r in glob.glob(pattern) if metrics_file(Path(r)).is_file())
         if not runs:
-            raise SystemExit(f'group {name!r}: no metrics.csv under {pattern!r}')
+            raise SystemExit(f'group {name!r}: no run (metrics.csv or .csv) matches {pattern!r}')
         for j, run in enumerate(runs):
             steps, returns = load(run)
             ax.plot(steps, returns, color=f'C{i}', lw=1.2, alpha=0.8,

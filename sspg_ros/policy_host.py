@@ -39,6 +39,7 @@ from sspg_ros.core.checkpoint import CheckpointError, load_actor
 from sspg_ros.core.contracts import ActInfo
 from sspg_ros.core.learner import warmup_generator
 from sspg_ros.data import transition
+from sspg_ros.data.bag_feed import spec_from_environment
 from sspg_ros.deploy import (
     Budget,
     check_observation,
@@ -202,7 +203,8 @@ class PolicyHost:
             record = json.loads(data)
             if not isinstance(record, dict):
                 raise ValueError('not a JSON object')
-        except ValueError as e:
+            spec_from_environment(record, "topic 'environment'")  # the trainer's check
+        except ValueError as e:  # BagError (an SspgError) is a ValueError too
             self.log.error(f"topic 'environment': not a task record ({e}); ignored")
             return
         self.environment = record

@@ -65,8 +65,9 @@ def policy_for(task: str, checkpoint: str = '') -> Path:
     """
     Return the policy a closed loop on ``task`` runs: ``checkpoint``, or the task's shipped one.
 
-    Refuses (``SspgError``, naming both and the sizes) a checkpoint trained on another task whose
-    observation or action sizes differ: the policy would refuse every observation.
+    Refuses (``SspgError``, naming both and the sizes) a checkpoint trained on another task: a
+    launch file knows both names before anything starts, so it refuses any other task, not only
+    one whose sizes differ (which ``pairing_problem`` catches at run time).
     """
     path = Path(checkpoint) if checkpoint else shipped_checkpoint(task)
     spec = checkpoint_spec(path)
@@ -80,18 +81,37 @@ def policy_for(task: str, checkpoint: str = '') -> Path:
     return path
 
 
-def pairing_problem(environment: dict[str, Any], policy: dict[str, Any]) -> str | None:
+def _count(value: Any) -> int | None:
+    """Return a list's length (None for anything else: a malformed record)."""
+    return len(value) if isinstance(value, (list, tuple)) else None
+
+
+def pairing_problem(environment: Any, policy: Any) -> str | None:
     """
-    Say why a policy cannot drive a simulator, or None when it can.
+    Say why a policy cannot drive a simulator, or None when it can (or a record is not one).
 
     ``environment`` is sim_bridge's ``environment`` record, ``policy`` policy_node's
-    ``~/metadata`` record. Sizes decide (a state policy needs the task's observation size, every
-    policy its action size); a task name that differs with equal sizes is not refused.
+    ``~/metadata`` record. The kind of observation and the sizes decide: a pixel policy needs a
+    pixel simulator with its frame size, a state policy a state simulator with its observation
+    size, every policy its action size. A task name that differs with equal sizes is not refused
+    here (a launch file refuses it earlier: ``policy_for``).
     """
-    act_env, act_pol = len(environment.get('action_low', [])), policy.get('action_dim')
-    state = environment.get('observation', 'state') == 'state' and not policy.get('obs_shape')
+    if not isinstance(environment, dict) or not isinstance(policy, dict):
+        return None
+    env_pixels = environment.get('observation', 'state') == 'pixels'
+    shape = policy.get('obs_shape') if isinstance(policy.get('obs_shape'), list) else []
+    if env_pixels != bool(shape):
+        kind = {True: 'pixel', False: 'state'}
+        return (f'the simulator runs {environment.get("task")} with {kind[env_pixels]} '
+                f'observations but the policy {policy.get("checkpoint")} is a '
+                f'{kind[bool(shape)]} policy ({policy.get("task")}): no step can be taken')
+    size = environment.get('render_size')
+    if env_pixels and isinstance(size, int) and shape[1:] != [size, size]:
+        return (f'the simulator renders {size}x{size} frames but the policy '
+                f'{policy.get("checkpoint")} reads {shape[1:]}: set sim_bridge\'s render_size')
+    act_env, act_pol = _count(environment.get('action_low')), policy.get('action_dim')
     obs_env, obs_pol = environment.get('obs_dim'), policy.get('obs_dim')
-    if (state and obs_env != obs_pol) or act_env != act_pol:
+    if (not env_pixels and obs_env != obs_pol) or act_env != act_pol:
         return (
             f'the simulator runs {environment.get("task")} (observations of {obs_env} values, '
             f'actions of {act_env}) but the policy {policy.get("checkpoint")} is a '

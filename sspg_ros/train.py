@@ -71,6 +71,10 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f'sspg_train: error: {e}', file=sys.stderr)
         return 2
+    if args.out.exists() and not args.out.is_dir():  # before --fresh removes anything
+        print(f'sspg_train: error: --out={str(args.out)!r}: exists and is not a directory',
+              file=sys.stderr)
+        return 2
     if args.fresh and args.out.exists():
         shutil.rmtree(args.out)
     from sspg_ros.errors import RunError, SspgError

@@ -88,6 +88,8 @@ def _cases(f: dict[str, Path]) -> dict[str, tuple[list[str], dict, str]]:
         'evaluate_missing_bag': (['evaluate', '--bag', '/nonexistent', '--checkpoint', full],
                                  {}, '/nonexistent'),
         'train_out_file': (['python -m sspg_ros.train', '--out', notes], {}, notes),
+        'train_fresh_out_file': (['python -m sspg_ros.train', '--fresh', '--out', notes], {},
+                                 notes),
         'train_out_empty': (['python -m sspg_ros.train', '--out', ''], {}, "''"),
         'train_bad_yaml': (['python -m sspg_ros.train', '--config', str(f['bad_yaml']),
                             '--out', full], {}, str(f['bad_yaml'])),

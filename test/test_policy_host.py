@@ -258,14 +258,19 @@ def test_the_pairing_check_names_both_sides_once(ckpts):
     host.load(ckpts['a'])
     host.set_environment('[1, 2]')
     assert log.said('error', "topic 'environment': not a task record")
-    env = {'task': 'Hopper-v5', 'obs_dim': 11, 'action_low': [-1.0] * 3, 'observation': 'state'}
+    for bad in ({'task': 'x', 'obs_dim': 4, 'action_low': 5, 'action_high': 5},
+                {'task': 'x', 'obs_dim': 4, 'action_low': None, 'action_high': [1.0]}):
+        host.set_environment(json.dumps(bad))  # a malformed record: refused, never a crash
+        assert "topic 'environment': not a task record" in log.said('error')[-1]
+    env = {'task': 'Hopper-v5', 'obs_dim': 11, 'action_low': [-1.0] * 3,
+           'action_high': [1.0] * 3, 'observation': 'state'}
     host.set_environment(json.dumps(env))
     host.set_environment(json.dumps(env))
     (problem,) = log.said('error', 'the simulator runs Hopper-v5')
     assert 'observations of 11 values' in problem
     level, message, _ = host.health()
     assert (level, message) == (ERROR, problem)
-    env.update(task=SPEC.task, obs_dim=4, action_low=[-3.0])
+    env.update(task=SPEC.task, obs_dim=4, action_low=[-3.0], action_high=[3.0])
     host.set_environment(json.dumps(env))
     level, message, values = host.health(False, {'foreign_types': ''})
     assert level == OK and message.startswith(SPEC.task) and host.pairing is None

@@ -89,3 +89,12 @@ def test_the_launch_check_refuses_a_policy_of_another_task():
     fits = {'task': 'Hopper-v5', 'obs_dim': 11, 'action_dim': 3, 'checkpoint': 'c'}
     assert shipped.pairing_problem(env, fits) is None
     assert 'actions of 1' in shipped.pairing_problem(env, dict(fits, action_dim=1))
+    pixels = dict(env, task='dmc:cartpole-balance', observation='pixels', render_size=84)
+    assert 'with pixel observations but the policy c is a state policy' in \
+        shipped.pairing_problem(pixels, fits)
+    frames = dict(fits, obs_shape=[9, 64, 64], action_dim=3)
+    assert 'renders 84x84 frames but the policy c reads [64, 64]' in \
+        shipped.pairing_problem(pixels, frames)
+    assert shipped.pairing_problem(pixels, dict(frames, obs_shape=[9, 84, 84])) is None
+    assert shipped.pairing_problem({'action_low': 5}, fits) is not None  # malformed: no crash
+    assert shipped.pairing_problem('not a record', fits) is None

@@ -126,15 +126,38 @@ def test_without_pacing_the_learner_is_never_waited_for(sim):
 
 
 def test_realtime_steps_with_the_newest_action_and_counts_late_ones(sim):
-    loop, box = _loop(sim, mode='realtime')
-    loop.realtime_tick(0.0)  # no action yet: the safe one
-    assert sim.counters.held == 1 and box.observations == [(0, 1)]
-    loop.on_action((0, 1), [0.2], 4, 0.01)
-    loop.realtime_tick(0.04)
+    clock = [100.0]  # when an observation goes out (the latency is measured from then)
+    loop, box = _loop(sim, mode='realtime', clock=lambda: clock[0])
+    loop.realtime_tick(100.0)  # no action yet: the safe one
+    assert sim.counters.held == 1 and box.observations == [(0, 1)] and loop.t0 == 100.0
+    loop.on_action((0, 1), [0.2], 4, 100.01)
+    clock[0] = 100.04
+    loop.realtime_tick(100.04)
     out, _ = box.steps[-1]
     assert out.transition.action.tolist() == [0.2] and out.transition.reasoning_steps == 4
-    assert loop.late == 0 and loop.values(0.05)['action_latency_p50_ms'] == '10.000'
-    loop.realtime_tick(0.08)  # no new action for (0, 2): late, the same action again
+    assert loop.late == 0 and loop.values(100.05)['action_latency_p50_ms'] == '10.000'
+    loop.realtime_tick(100.08)  # no new action for (0, 2): late, the same action again
     out, _ = box.steps[-1]
     assert loop.late == 1 and out.transition.action.tolist() == [0.2]
     assert out.transition.reasoning_steps == 0  # a decision's steps count once
+    assert loop.values(101.0)['steps_per_s'] == '3.0'  # 3 steps in the second since the start
+
+
+def test_a_failing_simulator_step_abandons_the_episode_and_goes_on(sim, monkeypatch):
+    from sspg_ros.envs.base import EnvError
+
+    loop, box = _loop(sim)
+    loop.lockstep_tick(0.0, ready=True, learner_present=True)
+    loop.on_action((0, 0), [0.0], 2, 0.1)
+    real_step = sim.env.step
+
+    def failing(action):
+        monkeypatch.setattr(sim.env, 'step', real_step)  # once
+        raise EnvError('InvertedPendulum-v5 step: obs[2] = nan (non-finite)')
+
+    monkeypatch.setattr(sim.env, 'step', failing)
+    loop.on_action((0, 1), [0.0], 2, 0.2)
+    assert box.warnings[-1][0] == 'simulator' and 'episode 0 abandoned' in box.warnings[-1][1]
+    assert len(box.steps) == 1 and box.observations[-1] == (1, 0)  # no record; episode 1 goes
+    loop.on_action((1, 0), [0.0], 2, 0.3)
+    assert box.steps[-1][0].transition.episode == 1 and len(box.steps) == 2

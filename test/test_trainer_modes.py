@@ -187,6 +187,21 @@ def test_one_shot_with_nothing_listed_warns_and_exits_2(tmp_path):
     assert s.exit_code == 2
 
 
+def test_one_shot_training_that_diverges_ends_the_run_with_exit_1(tmp_path, monkeypatch):
+    from sspg_ros.core.learner import DivergedError
+
+    s, node = _session(tmp_path, Mode.BAGS, bags=[_bag(tmp_path, 40)])
+    s.start()
+
+    def diverge(n):
+        raise DivergedError('critic loss is nan after update 3')
+
+    monkeypatch.setattr(s.feed.learner, 'update', diverge)
+    s.train()
+    assert s.done and s.exit_code == 1 and node.finishes == 1
+    assert 'training diverged, stopping updates: critic loss is nan' in node.lines('error')[-1]
+
+
 def test_one_shot_with_less_than_a_batch_exits_2(tmp_path):
     bag = _bag(tmp_path, 10)
     s, node = _session(tmp_path, Mode.BAGS, bags=[bag])

@@ -290,6 +290,8 @@ class TrainerSession:
         except FloatingPointError as e:
             self.log.error(f'training diverged, stopping updates: {e}')
             self.done = True
+            if one_shot:  # a run that failed on the way: exit status 1 (continuous: stay up)
+                self.finish(failed=True)
             return
         self.since_save += ran
         if live and self.paid.advance(lr.num_updates):
@@ -324,11 +326,11 @@ class TrainerSession:
             + (f', {losses}' if losses else '')
         )
 
-    def finish(self) -> None:
-        """End a one-shot run: exit status 0 if any update ran, else 2 (nothing usable)."""
+    def finish(self, failed: bool = False) -> None:
+        """End a one-shot run: status 0 if updates ran, 2 if nothing was usable, 1 if it failed."""
         self.done = True
         lr = self.feed.learner
-        self.exit_code = 0 if lr is not None and lr.num_updates > 0 else 2
+        self.exit_code = 1 if failed else 0 if lr is not None and lr.num_updates > 0 else 2
         self.hooks.finished()
 
     def closing_line(self) -> str:

@@ -22,11 +22,13 @@ from __future__ import annotations
 
 from collections import deque
 import dataclasses
-from typing import Protocol, Sequence
+import time
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
 from sspg_ros.data.pacing import Tag, UnpaidWindow
 from sspg_ros.envs.stepper import EnvStepper, StepOutcome
+from sspg_ros.errors import SspgError
 
 # a paced simulator goes on without its learner once 'learner_progress' has had no publisher for
 # this long (a learner that stopped reporting but is still there: pacing_timeout_s)
@@ -64,8 +66,10 @@ class SimLoop:
     def __init__(self, sim: EnvStepper, outbox: Outbox, *, mode: str = 'lockstep',
                  period_s: float = 0.01, episodes: int = 0, pixels: bool = False,
                  timeout_s: float = 1.0, pacing: bool = True, max_ahead: int = 0,
-                 pacing_timeout_s: float = 30.0) -> None:
+                 pacing_timeout_s: float = 30.0,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
         self.sim, self.out, self.mode, self.period = sim, outbox, mode, period_s
+        self.clock = clock  # real time: when an observation has gone out (for the latency)
         self.episodes, self.pixels, self.timeout_s = episodes, pixels, timeout_s
         self.pacing, self.pacing_timeout_s = pacing, pacing_timeout_s
         self.window = UnpaidWindow(max_ahead)
@@ -186,7 +190,8 @@ class SimLoop:
 
     def realtime_tick(self, now: float) -> None:
         """Step with the latest action (its decision's step count goes with its first step)."""
-        self.started = True
+        if not self.started:
+            self.started, self.t0 = True, now
         if not self.fresh:  # the action for the last observation did not come within a period
             self.late += 1
         self.step(self.latest, self.latest_steps, now)
@@ -199,7 +204,16 @@ class SimLoop:
         a, problem = self.sim.sanitise(action)
         if problem:
             self.out.warn(*problem)
-        out = self.sim.apply(a, reasoning_steps if action is not None else 0)
+        try:
+            out = self.sim.apply(a, reasoning_steps if action is not None else 0)
+        except SspgError as e:  # the simulator itself failed (a non-finite state): start over
+            self.out.warn('simulator', f'{e}; episode {self.sim.episode} abandoned, a new one '
+                                       'starts')
+            self.restart_episode(now)
+            if self.mode == 'realtime':  # lockstep's restart sent the new observation already
+                self.out.observation(self.tag, self.sim.obs, self.obs_ns)
+                self.sent, self.fresh = (self.tag, self.clock()), False
+            return
         self.steps += 1
         done = out.episode_return is not None
         self.sim_time_ns += int(round(self.period * 1e9))
@@ -225,7 +239,7 @@ class SimLoop:
                     self.publish_observation(now)
             else:
                 self.out.observation(self.tag, self.sim.obs, self.obs_ns)
-                self.sent, self.fresh = (self.tag, now), False
+                self.sent, self.fresh = (self.tag, self.clock()), False
         self.out.step(out, self.sim_time_ns)
         if done:
             self.returns.append(out.episode_return)

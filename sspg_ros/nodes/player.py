@@ -11,7 +11,6 @@ is played out.
 
 from __future__ import annotations
 
-import functools
 import time
 
 from mcap.exceptions import McapError
@@ -23,9 +22,18 @@ from sspg_ros.data.bag import rosbag2
 from sspg_ros.data.bag.rosbag2 import BagFormatError
 from sspg_ros.errors import SspgError, UsageError
 from sspg_ros.ros.messages import message_class
-from sspg_ros.ros.params import declare_described, descriptor
+from sspg_ros.ros.params import declare_all, Param
 from sspg_ros.ros.qos import check_qos_overrides, qos_profile
 from sspg_ros.ros.run import run_node
+
+
+PARAMS = (
+    Param('bag', '', 'bag directory or .mcap file'),
+    Param('topics', [''], "topics to play ('': all)"),
+    Param('rate', 1.0, 'playback speed factor (0: as fast as possible)', floats=(0.0, 1000.0)),
+    Param('wait_for_subscribers', 10.0, 'before playing, wait up to this long for a subscriber '
+          "on each topic named in 'topics' (0: do not wait)", floats=(0.0, 3600.0)),
+)
 
 
 class Player(Node):
@@ -34,16 +42,9 @@ class Player(Node):
     def __init__(self) -> None:
         super().__init__('player')
         check_qos_overrides(self)
-        p = functools.partial(declare_described, self)  # bad start-up values: logged, defaults
-        bag = p('bag', '', descriptor('bag directory or .mcap file', read_only=True)).value
-        topics = [t for t in p('topics', [''], descriptor(
-            "topics to play ('': all)", read_only=True)).value if t]
-        self.rate = p('rate', 1.0, descriptor(
-            'playback speed factor (0: as fast as possible)', read_only=True,
-            float_range=(0.0, 1000.0))).value
-        self.wait = p('wait_for_subscribers', 10.0, descriptor(
-            'before playing, wait up to this long for a subscriber on each topic named in '
-            "'topics' (0: do not wait)", read_only=True, float_range=(0.0, 3600.0))).value
+        p = declare_all(self, PARAMS)  # bad start-up values: logged, defaults
+        bag, topics = p.bag, [t for t in p.topics if t]
+        self.rate, self.wait = p.rate, p.wait_for_subscribers
         if not bag:
             raise UsageError("parameter bag='': name a bag directory or .mcap file")
         # what trainer_node refuses, refused the same way, before anything is published

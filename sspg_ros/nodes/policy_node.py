@@ -115,16 +115,16 @@ class PolicyNode(Node):
             'observation',
             CONTROL_QOS,
             self.on_observation,
-            spin_s=float(p.spin_ms) * 1e-3,
+            spin_s=p.spin_ms * 1e-3,
             qos_overriding_options=qos,
         )
         self.graph.watch(self.observations.sub, ARRAY)
         # pixel checkpoints: frames arrive on 'image' (a subscription that stays, whatever is
         # loaded later; a state policy ignores it)
-        self.create_subscription(Image, 'image', self.on_image, qos_profile(5))
-        self.graph.watch(self.create_subscription(
-            String, 'checkpoint', self.on_announcement, LATCHED_QOS), 'std_msgs/msg/String')
-        self.create_subscription(String, 'environment', self.on_environment, LATCHED_QOS)
+        watch, sub = self.graph.watch, self.create_subscription
+        watch(sub(Image, 'image', self.on_image, qos_profile(5)), 'sensor_msgs/msg/Image')
+        watch(sub(String, 'checkpoint', self.on_announcement, LATCHED_QOS), 'std_msgs/msg/String')
+        watch(sub(String, 'environment', self.on_environment, LATCHED_QOS), 'std_msgs/msg/String')
         self.create_service(Trigger, '~/reset', self.on_reset)
         self.create_service(Trigger, '~/reload', self.on_reload)
         self.create_timer(1.0, self.publish_diagnostics)

@@ -15,7 +15,6 @@ SIGKILL, ``sspg_bag_recover`` restores everything up to the last complete chunk.
 
 from __future__ import annotations
 
-import functools
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -26,7 +25,7 @@ from sspg_ros.data.bag.rosbag2 import BagFormatError, qos_dict, TopicInfo
 from sspg_ros.data.bag.writer import BagWriter, COMPRESSION
 from sspg_ros.ros import compat
 from sspg_ros.ros.messages import diagnostics, message_class, status
-from sspg_ros.ros.params import declare_described, descriptor
+from sspg_ros.ros.params import declare_all, Param
 from sspg_ros.ros.qos import check_qos_overrides, DIAGNOSTICS_QOS, qos_profile
 from sspg_ros.ros.run import helper_node, run_node
 
@@ -52,39 +51,35 @@ KNOWN = {
 }
 
 
+PARAMS = (
+    Param('output', '', "bag directory; '' = rosbag2_<date-time> in the working directory"),
+    Param('topics', DEFAULT_TOPICS, 'topics to record (relative names resolve in the node '
+          'namespace)'),
+    Param('compression', 'none', 'MCAP chunk compression', choices=tuple(sorted(COMPRESSION)),
+          strict=True),
+    Param('chunk_size_kb', 256, 'MCAP chunk size; a SIGKILL loses at most the chunk being '
+          'filled', ints=(1, 1 << 20)),
+    Param('max_bag_size_mb', 0, 'split to a new file past this size (0: never)',
+          ints=(0, 1 << 30)),
+    Param('max_bag_duration_s', 0.0, 'split to a new file past this duration (0: never)',
+          floats=(0.0, 1e9)),
+)
+
+
 class Recorder(Node):
     """Subscribe raw to the configured topics and append every message to a BagWriter."""
 
     def __init__(self) -> None:
         super().__init__('recorder')
         check_qos_overrides(self)
-        p = functools.partial(declare_described, self)  # bad start-up values: logged, defaults
-        out = p('output', '', descriptor(
-            "bag directory; '' = rosbag2_<date-time> in the working directory",
-            read_only=True)).value
-        self.wanted = list(p('topics', DEFAULT_TOPICS, descriptor(
-            'topics to record (relative names resolve in the node namespace)',
-            read_only=True)).value)
-        compression = p('compression', 'none', descriptor(
-            'MCAP chunk compression', read_only=True), choices=sorted(COMPRESSION),
-            strict=True).value
-        chunk_kb = p('chunk_size_kb', 256, descriptor(
-            'MCAP chunk size; a SIGKILL loses at most the chunk being filled',
-            read_only=True, int_range=(1, 1 << 20))).value
-        size_mb = p('max_bag_size_mb', 0, descriptor(
-            'split to a new file past this size (0: never)',
-            read_only=True, int_range=(0, 1 << 30))).value
-        duration = p('max_bag_duration_s', 0.0, descriptor(
-            'split to a new file past this duration (0: never)',
-            read_only=True, float_range=(0.0, 1e9))).value
-        if not out:
-            out = time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
+        p = declare_all(self, PARAMS)  # bad values: logged, defaults (compression: exit 2)
+        self.wanted = list(p.topics)
         self.writer = BagWriter(
-            out,
-            compression=compression,
-            chunk_size=chunk_kb * 1024,
-            max_bytes=size_mb * 1024 * 1024,
-            max_duration_ns=int(duration * 1e9),
+            p.output or time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S'),
+            compression=p.compression,
+            chunk_size=p.chunk_size_kb * 1024,
+            max_bytes=p.max_bag_size_mb * 1024 * 1024,
+            max_duration_ns=int(p.max_bag_duration_s * 1e9),
             custom_data={'recorder': 'sspg_ros'},
         )
         self.topics = {self.resolve_topic_name(t): t for t in self.wanted}

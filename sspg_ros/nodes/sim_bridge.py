@@ -76,6 +76,11 @@ PARAMS = (
           ints=(1, 100)),
 )
 LIVE = {p.name: p for p in PARAMS if p.live}
+# a live parameter's value -> (SimLoop attribute, value in the loop's units)
+LIVE_ATTRIBUTES = {
+    'action_timeout_ms': lambda ms: ('timeout_s', ms * 1e-3),
+    'pacing_timeout_s': lambda s: ('pacing_timeout_s', s),
+}
 
 
 def _locked(method: Callable) -> Callable:
@@ -112,12 +117,14 @@ class SimBridge(Node):
                     max_episode_steps=p.max_episode_steps, seed=p.seed, mode=p.mode,
                     observation=p.observation, action_repeat=p.action_repeat)
         if p.observation == 'pixels':
-            info['camera_frame'] = p.camera_frame
+            info.update(camera_frame=p.camera_frame, render_size=p.render_size)
         self.topics.env_pub.publish(String(data=json.dumps(info)))
         self.env_info, self.pairing = info, None
         # one lock serialises the action thread (below) with the timers and the reset service
         self.lock = threading.Lock()
-        self.create_subscription(String, p.policy_metadata, self.on_policy, LATCHED_QOS)
+        self.policy_topic = p.policy_metadata
+        self.graph.watch(self.create_subscription(
+            String, p.policy_metadata, self.on_policy, LATCHED_QOS), 'std_msgs/msg/String')
         self.add_on_set_parameters_callback(self.on_parameters)
         self.create_service(Trigger, '~/reset', self.on_reset)
         self.progress_sub = self.graph.watch(self.create_subscription(
@@ -143,7 +150,7 @@ class SimBridge(Node):
         try:
             record = json.loads(msg.data)
         except ValueError as e:
-            self.get_logger().error(f'the policy metadata: not a JSON record ({e})')
+            self.get_logger().error(f"topic '{self.policy_topic}': not a JSON record ({e})")
             return
         problem = shipped.pairing_problem(self.env_info, record) \
             if isinstance(record, dict) else None
@@ -161,10 +168,7 @@ class SimBridge(Node):
                     successful=False, reason=f'{prm.name}={prm.value!r}: {problem}')
         with self.lock:
             for prm in live:
-                if prm.name == 'action_timeout_ms':
-                    self.loop.timeout_s = float(prm.value) * 1e-3
-                else:
-                    self.loop.pacing_timeout_s = float(prm.value)
+                setattr(self.loop, *LIVE_ATTRIBUTES[prm.name](float(prm.value)))
         return SetParametersResult(successful=True)
 
     @_locked

@@ -3,8 +3,9 @@ Stable-Baselines3 SAC with its defaults: the reference users would pick, on our 
 
 Evaluates every ``--eval-every`` env steps with ``--eval-episodes`` deterministic episodes (SB3's
 ``evaluate_policy``) and writes ``OUT/metrics.csv`` with the columns ``env_steps, eval_return,
-eval_return_std, wall_s`` (the columns ``scripts/compare_table.py`` reads), stopping at
-``--stop-at-return``. Needs ``requirements-results.txt``; a sweep runs it with ``agent: sb3_sac``::
+eval_return_std, wall_s`` (what ``sspg_ros.research.report`` and ``scripts/plot_curves.py``
+read), stopping at ``--stop-at-return``. Needs ``requirements-results.txt``; a sweep runs it with
+``agent: sb3_sac``::
 
     .venv/bin/python -m sspg_ros.research.sb3_sac --env InvertedPendulum-v5 --seed 0 \\
         --steps 30000 --stop-at-return 1000 --out runs/sb3/InvertedPendulum-v5_seed0

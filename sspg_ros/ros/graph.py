@@ -17,7 +17,7 @@ class GraphWatch:
     ``check()`` (the nodes call it with their 1 Hz diagnostics) looks at the graph's other ends
     of every watched entity; a problem is logged once when it appears, naming the topic, the
     other end's node and the policy at fault, and it stays in ``values()`` (diagnostics) while it
-    lasts. ``incompatible_qos_seen`` counts every problem seen since start.
+    lasts. ``incompatible_qos_seen`` counts the distinct QoS problems seen since start.
     """
 
     def __init__(self, node: Node) -> None:

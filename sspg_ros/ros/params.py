@@ -14,13 +14,11 @@ from types import SimpleNamespace
 from typing import Any, Sequence
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-import rclpy
 from rclpy.exceptions import (
     InvalidParameterTypeException,
     InvalidParameterValueException,
 )
 from rclpy.node import Node
-import rclpy.parameter
 from sspg_ros.errors import SspgError
 from sspg_ros.ros import compat
 
@@ -132,25 +130,6 @@ def declare(
     node.get_logger().error(
         f'parameter {name}={given!r}: {problem}; using the default {default!r}')
     return node.declare_parameter(name, default, desc, ignore_override=True).value
-
-
-def declare_described(
-    node: Node,
-    name: str,
-    default: Any,
-    desc: ParameterDescriptor,
-    choices: Sequence[str] | None = None,
-    strict: bool = False,
-) -> rclpy.parameter.Parameter:
-    """``declare`` with the ranges of a ParameterDescriptor; return the declared parameter."""
-    ints, floats = desc.integer_range, desc.floating_point_range
-    declare(
-        node, name, default, desc.description, read_only=desc.read_only,
-        int_range=(ints[0].from_value, ints[0].to_value) if ints else None,
-        float_range=(floats[0].from_value, floats[0].to_value) if floats else None,
-        choices=choices, strict=strict,
-    )
-    return node.get_parameter(name)
 
 
 @dataclass(frozen=True)

@@ -2,8 +2,9 @@
 A node's life as a process: start-up errors, signals, spinning, closing (``run_node``).
 
 Bad start-up input ends the process with one line and status 2 (``usage_error``); SIGINT and
-SIGTERM, once or several times, end it cleanly (``quiet_signals``); helper nodes for entities no
-executor spins (``helper_node``) take the process's ROS arguments without node-name remaps.
+SIGTERM, once or several times, end it cleanly (``entry_points.note_signals``); helper nodes for
+entities no executor spins (``helper_node``) take the process's ROS arguments without node-name
+remaps.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from typing import Callable, Sequence
 
 import rclpy
 from rclpy.exceptions import (
+    InvalidHandle,
     InvalidParameterTypeException,
     InvalidParameterValueException,
     ParameterException,
@@ -90,20 +92,6 @@ def make_executor() -> Executor:
     return SingleThreadedExecutor()
 
 
-def quiet_signals() -> None:
-    """
-    Make SIGINT and SIGTERM end spinning without ever raising ``KeyboardInterrupt``.
-
-    rclpy's own handler (installed by ``rclpy.init``) shuts the context down, which ends the
-    executor, and then calls the Python handler that was there before it. Python's default for
-    SIGINT raises ``KeyboardInterrupt`` wherever the main thread happens to be: under
-    ``ros2 launch`` the terminal's Ctrl-C and launch's forwarded SIGINT arrive a few milliseconds
-    apart, and the second one landed in the clean-up (a bag's close among it). With
-    ``entry_points.note_signal`` in place before ``rclpy.init``, every signal is only noted.
-    """
-    entry_points.note_signals()
-
-
 _AT = re.compile(r',? at /\S+:\d+')
 
 
@@ -147,12 +135,18 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
 
     The status is the node's ``exit_code`` attribute (0 if it has none), or 2 when it could not
     be built from its parameters (one error line naming the value at fault, no traceback). One
-    SIGINT, two in a row or SIGTERM end it cleanly with its own status (``quiet_signals``). A
+    SIGINT, two in a row or SIGTERM end it cleanly with its own status. A
     node's ``close()`` may return a line to log once the node is gone: logging after the signal
     has shut the context down would fail to reach ``/rosout``.
     """
     prog = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else 'sspg_ros'
-    quiet_signals()
+    # rclpy's own handler (installed by ``rclpy.init``) shuts the context down, which ends the
+    # executor, and then calls the Python handler that was there before it. Python's default for
+    # SIGINT raises KeyboardInterrupt wherever the main thread happens to be: under ros2 launch the
+    # terminal's Ctrl-C and launch's forwarded SIGINT arrive milliseconds apart, and the second
+    # one landed in the clean-up (a bag's close among it). With ``note_signal`` in place before
+    # ``rclpy.init``, every signal is only noted.
+    entry_points.note_signals()
     try:
         check_params_files(sys.argv if args is None else list(args))
         rclpy.init(args=args)
@@ -176,7 +170,9 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
         pass
     except Exception as e:  # noqa: B902 - sorted below: bad input, a shutdown race, or a bug
         if not rclpy.ok():  # a signal shut the context down under a callback or the build
-            pass
+            if not isinstance(e, (compat.RCLError, InvalidHandle)):  # not rclpy's own race
+                get_logger(prog).warning(
+                    f'stopped by a signal during {type(e).__name__}: {e}')
         elif node is None and usage_error(e) is not None:
             get_logger(prog).error(usage_error(e))
             code = 2

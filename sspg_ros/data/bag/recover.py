@@ -207,7 +207,8 @@ def main(argv: list[str] | None = None) -> int:
             f'last complete record ({r.reason}); original kept as {r.path.name}.damaged'
         )
     if not done:
-        print(f'{args.bag}: every file is finished; metadata.yaml rebuilt')
+        rebuilt = '; metadata.yaml rebuilt' if Path(args.bag).is_dir() else ''
+        print(f'{args.bag}: every file is finished{rebuilt}')
     return 0
 
 
