@@ -10,6 +10,13 @@ curves in ``docs/results/`` are such files, so the figures regenerate from the r
         --group 'SB3 SAC=docs/results/sb3_sac_dmc_cartpole_balance_seed*.csv' \\
         --out docs/figures/curves_dmc.png
 
+``--learning-curve CSV --label L --title T --out PNG`` draws one run's curve as the training CLI
+does (its ``learning_curve.png``; the per-run figures under ``docs/results/``)::
+
+    .venv/bin/python scripts/plot_curves.py \\
+        --learning-curve docs/results/ip_paper_sspg_seed0.csv --label 'sspg seed 0' \\
+        --title InvertedPendulum-v5 --out docs/results/ip_paper_sspg_seed0.png
+
 Reads the columns ``env_steps`` and ``eval_return`` (what ``sspg_ros.train`` and
 ``sspg_ros.research.sb3_sac`` write). ``--threshold`` draws the stopping return as a dashed line.
 """
@@ -44,11 +51,22 @@ def load(run: Path) -> tuple[np.ndarray, np.ndarray]:
 def main() -> None:
     """Plot every group's runs and write the PNG."""
     p = argparse.ArgumentParser(description=(__doc__ or '').strip().splitlines()[0])
-    p.add_argument('--group', action='append', required=True, help="'NAME=GLOB' of run dirs")
+    p.add_argument('--group', action='append', help="'NAME=GLOB' of run dirs or CSV files")
+    p.add_argument('--learning-curve', type=Path, help="one run's metrics CSV (with --label)")
+    p.add_argument('--label', default='')
     p.add_argument('--title', default='')
     p.add_argument('--threshold', type=float)
     p.add_argument('--out', type=Path, required=True)
     args = p.parse_args()
+    if args.learning_curve:
+        from sspg_ros.training import plot_learning_curve
+
+        with open(args.learning_curve, newline='') as fh:
+            rows = list(csv.DictReader(fh))
+        print(f'-> {plot_learning_curve(rows, args.label, args.title, args.out)}')
+        return
+    if not args.group:
+        p.error('--group or --learning-curve is required')
     fig, ax = plt.subplots(figsize=(7, 4))
     for i, spec in enumerate(args.group):
         name, _, pattern = spec.partition('=')

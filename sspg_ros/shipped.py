@@ -73,7 +73,7 @@ def policy_for(task: str, checkpoint: str = '') -> Path:
     spec = checkpoint_spec(path)
     if spec.get('task') != task:
         raise SspgError(
-            f'checkpoint {path} is a {spec.get("task")} policy (observations of '
+            f'checkpoint {path} is a policy for {spec.get("task")} (observations of '
             f'{spec.get("obs_dim")} values, actions of {len(spec.get("action_low", []))}); '
             f'env:={task} needs a policy of its own: name one with checkpoint:=<dir>'
             + (f' or leave checkpoint empty for the shipped {task} one' if task in SHIPPED
@@ -114,8 +114,8 @@ def pairing_problem(environment: Any, policy: Any) -> str | None:
     if (not env_pixels and obs_env != obs_pol) or act_env != act_pol:
         return (
             f'the simulator runs {environment.get("task")} (observations of {obs_env} values, '
-            f'actions of {act_env}) but the policy {policy.get("checkpoint")} is a '
-            f'{policy.get("task")} policy (observations of {obs_pol} values, actions of '
+            f'actions of {act_env}) but the policy {policy.get("checkpoint")} is one for '
+            f'{policy.get("task")} (observations of {obs_pol} values, actions of '
             f'{act_pol}): no step can be taken; give policy_node a checkpoint for '
             f'{environment.get("task")}')
     return None

@@ -284,23 +284,33 @@ class TrainingRun:
         """Write learning_curve.png from the metric rows."""
         if not self.rows:
             return None
-        import matplotlib
+        return plot_learning_curve(self.rows, f'{self.cfg.agent.algo} seed {self.cfg.train.seed}',
+                                   self.cfg.train.env, self.out / 'learning_curve.png')
 
-        matplotlib.use('Agg')
-        import matplotlib.pyplot as plt
 
-        x = np.array([float(r['env_steps']) for r in self.rows])
-        y = np.array([float(r['eval_return']) for r in self.rows])
-        s = np.array([float(r['eval_return_std']) for r in self.rows])
-        fig, ax = plt.subplots(figsize=(6, 3.5))
-        ax.plot(x, y, label=f'{self.cfg.agent.algo} seed {self.cfg.train.seed}')
-        ax.fill_between(x, y - s, y + s, alpha=0.2)
-        ax.set_xlabel('env steps')
-        ax.set_ylabel('evaluation return')
-        ax.set_title(self.cfg.train.env)
-        ax.legend()
-        fig.tight_layout()
-        f = self.out / 'learning_curve.png'
-        fig.savefig(f, dpi=100)
-        plt.close(fig)
-        return f
+def plot_learning_curve(rows: list[dict[str, Any]], label: str, title: str, path: Path) -> Path:
+    """
+    Plot a run's evaluation return (± its std) over env steps from its metrics rows; return path.
+
+    The rows are ``metrics.csv``'s (a run directory's, or a shipped copy under docs/results/):
+    ``scripts/plot_curves.py --learning-curve`` redraws a shipped figure from its CSV.
+    """
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    x = np.array([float(r['env_steps']) for r in rows])
+    y = np.array([float(r['eval_return']) for r in rows])
+    s = np.array([float(r['eval_return_std']) for r in rows])
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(x, y, label=label)
+    ax.fill_between(x, y - s, y + s, alpha=0.2)
+    ax.set_xlabel('env steps')
+    ax.set_ylabel('evaluation return')
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -29,7 +29,13 @@ VENV = Path(sys.prefix)  # the environment running the tests, e.g. the project's
 SITE = f'python{sys.version_info.major}.{sys.version_info.minor}'
 # ROS domain ids: the tests take theirs from 1-100, the benchmarks (bench/_common.py) from
 # 101-200, so a benchmark and a test run side by side never share a graph.
+# Under pytest-xdist each worker takes a slice of its own (gw0 the first, gw1 the second, ...),
+# so tests running side by side in two workers never share a graph either.
 _FIRST, _COUNT = (int(x) for x in os.environ.get('SSPG_DOMAINS', '1,100').split(','))
+_WORKERS = int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1'))
+_WORKER = int(os.environ.get('PYTEST_XDIST_WORKER', 'gw0')[2:] or 0)
+_SLICE = max(1, _COUNT // _WORKERS)
+_FIRST, _COUNT = _FIRST + (_WORKER * _SLICE) % _COUNT, _SLICE
 _domains = itertools.count(int(os.environ.get('SSPG_TEST_DOMAIN_BASE', '60')) + os.getpid() % 20)
 
 

@@ -41,7 +41,7 @@ def test_mismatch_bad_qos_foreign_types_and_bad_records_are_reported(
                       extra=['-r', '__node:=policy_missing', '-r', 'observation:=nobody'])
     procs.append(missing)
     sizes = ('InvertedPendulum-v5 (observations of 4 values, actions of 1)',
-             f'{hopper} is a Hopper-v5 policy (observations of 11 values, actions of 3)')
+             f'{hopper} is one for Hopper-v5 (observations of 11 values, actions of 3)')
     probe.wait_for(
         lambda: _said(logs, 'sim_bridge', *sizes) and _said(logs, 'policy_node', *sizes),
         120, 'both sides to report the task/policy mismatch')
@@ -80,7 +80,7 @@ def test_the_launch_check_refuses_a_policy_of_another_task():
         'InvertedPendulum-v5')
     hopper = shipped.shipped_checkpoint('Hopper-v5')
     assert shipped.policy_for('Hopper-v5', str(hopper)) == hopper
-    with pytest.raises(SspgError, match=r'is a Hopper-v5 policy \(observations of 11 values, '
+    with pytest.raises(SspgError, match=r'is a policy for Hopper-v5 \(observations of 11 values, '
                                         r'actions of 3\); env:=InvertedPendulum-v5 needs'):
         shipped.policy_for('InvertedPendulum-v5', str(hopper))
     with pytest.raises(SspgError, match="no policy is shipped for task 'Ant-v5'"):
