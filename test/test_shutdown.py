@@ -111,6 +111,8 @@ def _send(nodes, pattern):
             events.append((t, name, sig))
     start = time.monotonic()
     for t, name, sig in sorted(events):
+        # the spacing of the stimulus itself (50 ms between SIGINTs, as launch sends them), not a
+        # wait for an event: the test synchronises on the processes exiting
         time.sleep(max(0.0, start + t - time.monotonic()))
         nodes[name].proc.send_signal(getattr(signal, sig))
 
