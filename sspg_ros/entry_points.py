@@ -8,6 +8,7 @@ anything heavy; ``sspg_ros.ros.run.run_node`` keeps noting them, lets rclpy's ow
 spinning, and exits at once, with status 0, when a signal came before the node was up.
 """
 
+import importlib
 import signal
 
 RECEIVED: list[int] = []  # the signals this process has been sent, in order
@@ -24,36 +25,19 @@ def note_signals() -> None:
         signal.signal(sig, note_signal)
 
 
-def policy_node() -> int:
-    """``ros2 run sspg_ros policy_node``."""
-    note_signals()
-    from sspg_ros.nodes.policy_node import main
-    return main()
+def _node_main(node: str):
+    """Return the console entry point of ``sspg_ros.nodes.<node>``: signals first, then imports."""
+
+    def entry() -> int:
+        note_signals()
+        return importlib.import_module(f'sspg_ros.nodes.{node}').main()
+
+    entry.__doc__ = f'``ros2 run sspg_ros {node}``.'
+    return entry
 
 
-def sim_bridge() -> int:
-    """``ros2 run sspg_ros sim_bridge``."""
-    note_signals()
-    from sspg_ros.nodes.sim_bridge import main
-    return main()
-
-
-def recorder() -> int:
-    """``ros2 run sspg_ros recorder``."""
-    note_signals()
-    from sspg_ros.nodes.recorder import main
-    return main()
-
-
-def trainer_node() -> int:
-    """``ros2 run sspg_ros trainer_node``."""
-    note_signals()
-    from sspg_ros.nodes.trainer_node import main
-    return main()
-
-
-def player() -> int:
-    """``ros2 run sspg_ros player``."""
-    note_signals()
-    from sspg_ros.nodes.player import main
-    return main()
+policy_node = _node_main('policy_node')
+sim_bridge = _node_main('sim_bridge')
+recorder = _node_main('recorder')
+trainer_node = _node_main('trainer_node')
+player = _node_main('player')

@@ -199,12 +199,10 @@ class PolicyHost:
 
     def set_environment(self, data: str) -> None:
         """Keep the simulator's task record (JSON); log at once if the policy cannot drive it."""
-        try:
+        try:  # the trainer's check; it refuses a record that is not a JSON object too
             record = json.loads(data)
-            if not isinstance(record, dict):
-                raise ValueError('not a JSON object')
-            spec_from_environment(record, "topic 'environment'")  # the trainer's check
-        except ValueError as e:  # BagError (an SspgError) is a ValueError too
+            spec_from_environment(record, "topic 'environment'")
+        except ValueError as e:  # JSONDecodeError, and BagError (an SspgError) is one too
             self.log.error(f"topic 'environment': not a task record ({e}); ignored")
             return
         self.environment = record

@@ -159,12 +159,12 @@ class PolicyNode(Node):
     def on_parameters(self, params: list) -> SetParametersResult:
         """Validate live budget changes and checkpoint switches; refuse with a reason."""
         changes = {p.name: p.value for p in params if p.name in BUDGET}
-        try:
-            for key, value in changes.items():  # the start-up check, whatever the literal's type
-                problem = BUDGET[key].check(value)
-                if problem:
-                    raise ValueError(f'{key}={value!r}: {problem}')
-                changes[key] = BUDGET[key].coerce(value)
+        for key, value in changes.items():  # the start-up check, whatever the literal's type
+            problem = BUDGET[key].check(value)
+            if problem:
+                return SetParametersResult(successful=False, reason=f'{key}={value!r}: {problem}')
+            changes[key] = BUDGET[key].coerce(value)
+        try:  # the combination (min_steps above max_steps, say)
             budget = self.host.budget.replace(**changes) if changes else self.host.budget
         except (ValueError, TypeError) as e:
             return SetParametersResult(successful=False, reason=str(e))
