@@ -142,6 +142,9 @@ def test_recorded_bag_equals_what_sim_bridge_published(install, domain, probe, p
     procs.append(Process(
         install, 'policy_node',
         {'max_steps': 1, 'qos_overrides./observation.subscription.depth': 10000,
+         # every action must reach the probe: a keep-last-1 writer drops what a loaded probe
+         # has not yet taken
+         'qos_overrides./action.publisher.depth': 5000,
          'checkpoint': str(_checkpoint(install))},
         domain, tmp_path,
     ))
