@@ -250,6 +250,12 @@ class TrainConfig:
     Where the learner's networks, optimiser states and batches live: 'cpu', 'cuda', 'cuda:N' or
     'auto' (CUDA if available). Acting always runs on the CPU; the replay stays in CPU memory.
     """
+    robot: str = ''
+    """
+    The robot interface the policy is trained for: a spec name (``config/robots/<name>.yaml``)
+    or a path to one; '' for none. Its task must be ``env`` and its sizes the task's; every
+    checkpoint then carries the spec (``meta.json`` field ``robot``, docs/robots.md).
+    """
 
 
 @dataclass(frozen=True)

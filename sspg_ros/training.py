@@ -27,6 +27,7 @@ from sspg_ros.core.pixels import FrameStack
 from sspg_ros.data.transition import Transition
 from sspg_ros.envs import Env, make_env
 from sspg_ros.errors import output_dir, RunError
+from sspg_ros.robot.spec import spec_for_training
 import torch
 
 # settings a resumed run may change (extend a run, or stop it at a threshold)
@@ -139,6 +140,9 @@ class TrainingRun:
         self.env = make_env(t.env, t.max_episode_steps, cfg)
         self.eval_env = make_env(t.env, t.max_episode_steps, cfg)
         self.see = observer(cfg, self.env)
+        spec = self.env.spec  # a robot interface (train.robot) is checked before anything runs
+        robot = spec_for_training(t.robot, t.env, spec.obs_dim, spec.action_dim)
+        self.robot = robot.to_dict() if robot is not None else None
         self.state = LoopState(next_checkpoint=t.checkpoint_every)
         self.rows: list[dict[str, Any]] = []
         output_dir(self.out, 'run directory --out')
@@ -185,7 +189,10 @@ class TrainingRun:
             'env_rng': self.env.rng_state(),
             'eval_env_rng': self.eval_env.rng_state(),
         }
-        return self.learner.save(self.ckpt, {'env_steps': self.state.env_steps, 'loop': loop})
+        extra = {'env_steps': self.state.env_steps, 'loop': loop}
+        if self.robot is not None:
+            extra['robot'] = self.robot
+        return self.learner.save(self.ckpt, extra)
 
     # ----- the loop -----
 

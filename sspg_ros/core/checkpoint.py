@@ -4,7 +4,8 @@ Checkpoints: safetensors weights plus JSON metadata; nothing is ever unpickled.
 A checkpoint is a directory of four files:
 
 - ``meta.json``: format, format_version, config, spec, N̂ state, env_steps, the SHA-256 of every
-  other file, and a trainer's own state (``learner``, ``loop``, ``bag_trainer``);
+  other file, a trainer's own state (``learner``, ``loop``, ``bag_trainer``), and for a policy
+  trained with ``train.robot`` its robot interface (``robot``, ``sspg_ros.robot.spec``);
 - ``policy.safetensors``: BT-policy weights and SN vectors (``policy.*``), action memories
   (``memory.*``), and for a pixel task the encoder acting needs (``encoder.*``);
 - ``learner.safetensors`` (resume only): critics, targets, optimiser states, log α, generator
@@ -38,7 +39,8 @@ from sspg_ros.core.actor import Actor
 from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.networks import CriticEnsemble, make_encoder, make_policy
 from sspg_ros.core.pixels import conv_output_size
-from sspg_ros.errors import SspgError
+from sspg_ros.errors import InputError, SspgError
+from sspg_ros.robot.spec import robot_spec_of, spec_for_training
 import torch
 from torch import Tensor
 
@@ -115,6 +117,10 @@ def save_checkpoint(
             'files': {k: {'sha256': v} for k, v in digests.items()},
         }
         meta.update(meta_extra or {})
+        robot = actor.cfg.train.robot
+        if robot and 'robot' not in meta:  # the interface trained for (a client may pass it)
+            s = actor.spec
+            meta['robot'] = spec_for_training(robot, s.task, s.obs_dim, s.action_dim).to_dict()
         (tmp / 'meta.json').write_text(json.dumps(meta, indent=1, sort_keys=True))
         _publish_dir(tmp, path)
     except BaseException:
@@ -188,6 +194,17 @@ def read_meta(path: str | Path) -> dict[str, Any]:
         meta['_spec'].validate()
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f'{mfile}: field "spec": {e}') from None
+    try:  # the robot interface, if any (docs/robots.md): kept as the dict meta['robot']
+        robot = robot_spec_of(meta, str(mfile))
+    except InputError as e:
+        raise CheckpointError(str(e)) from None
+    if robot is not None:
+        spec = meta['_spec']
+        problem = robot.check_policy(spec.obs_dim, spec.action_dim)
+        if robot.task != spec.task or problem:
+            raise CheckpointError(
+                f'{mfile}: field "robot" does not fit field "spec" (task {spec.task}): '
+                f'{problem or f"the robot spec is for task {robot.task}"}')
     return meta
 
 
