@@ -1,0 +1,158 @@
+"""
+The command path's guards without ROS: watchdog, soft start, rate limit, safe behaviour, e-stop.
+
+docs/robots.md ("Safety") describes them for a user.
+
+``SourceWatch`` holds the newest sample of each source and says which are missing or older than
+``max_age_ms`` by their header stamps (a ``Twist`` has none: its receipt time stands in).
+
+``CommandGuard`` turns the command the policy proposes each tick into the command that goes out:
+
+- **soft start**: after activation (and after an e-stop reset or a return from the safe
+  behaviour) the output moves from where it starts (the measured pose, or the default pose, or the
+  last command sent) to the policy's command over ``soft_start_s``, linearly: each joint's output
+  lies between its start and the policy's command, so it never overshoots either;
+- **rate limit**: no joint's output changes by more than ``rate_limit`` per tick (0: no limit);
+- **limits**: every output is clipped to the command map's per-joint limits;
+- **safe behaviour** while any input is stale, missing or non-finite (``problem`` given):
+  ``hold`` repeats the last command sent, ``default_pose`` goes to the default pose (at the rate
+  limit), ``stop`` sends nothing; fresh input leaves it by itself, through a soft start from the
+  last command;
+- **emergency stop**: latched (the safe behaviour, whatever the input) until ``reset_estop``.
+
+Each call returns the output (None: send nothing) and an event line when the state changed, for
+the node to log once and report on ``/diagnostics``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import numpy as np
+from sspg_ros.errors import InputError
+from sspg_ros.robot.samples import Sample
+
+SAFE_BEHAVIOURS = ('hold', 'default_pose', 'stop')
+INACTIVE, SOFT_START, RUNNING, SAFE, ESTOP = 'inactive', 'soft_start', 'running', 'safe', 'estop'
+
+
+@dataclass
+class SourceWatch:
+    """The newest sample of each source, and which are missing or stale (``problems``)."""
+
+    topics: Mapping[str, str]  # source name -> topic, for the messages
+    max_age_ns: int
+    latest: dict[str, Sample | None] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        """Start with nothing received from any source."""
+        self.latest = {name: None for name in self.topics}
+
+    def put(self, name: str, sample: Sample) -> None:
+        """Keep ``sample`` as the newest of source ``name``."""
+        self.latest[name] = sample
+
+    def problems(self, now_ns: int) -> list[str]:
+        """Return one line per source that has sent nothing or is older than ``max_age_ns``."""
+        out = []
+        for name, sample in self.latest.items():
+            where = f"source '{name}' ({self.topics[name]})"
+            if sample is None:
+                out.append(f'{where}: nothing received')
+            elif now_ns - sample.stamp_ns > self.max_age_ns:
+                age = (now_ns - sample.stamp_ns) * 1e-6
+                out.append(f'{where}: {age:.1f} ms old (max_age_ms {self.max_age_ns * 1e-6:g})')
+        return out
+
+
+class CommandGuard:
+    """Soft start, rate limit, limits, safe behaviour and e-stop; see the module docstring."""
+
+    def __init__(self, default_pose: np.ndarray, lower: np.ndarray, upper: np.ndarray, *,
+                 safe: str = 'hold', soft_start_s: float = 1.0, rate_limit: float = 0.0) -> None:
+        if safe not in SAFE_BEHAVIOURS:
+            raise InputError(f'safe_behaviour={safe!r}: expected one of {list(SAFE_BEHAVIOURS)}')
+        if soft_start_s < 0 or rate_limit < 0:
+            raise InputError(f'soft_start_s={soft_start_s}, rate_limit={rate_limit}: must be '
+                             '>= 0')
+        self.lower, self.upper = np.asarray(lower, float), np.asarray(upper, float)
+        self.default_pose = np.clip(np.asarray(default_pose, float), self.lower, self.upper)
+        self.safe, self.soft_start_s, self.rate_limit = safe, soft_start_s, rate_limit
+        self.state = INACTIVE
+        self.last: np.ndarray | None = None  # the last command sent
+        self.start: np.ndarray = self.default_pose
+        self.t0 = 0.0
+        self.reason = ''  # why the guard is in the safe behaviour or e-stopped
+
+    def activate(self, now_s: float, measured: np.ndarray | None = None) -> str:
+        """Begin a soft start from ``measured`` (None: the default pose); return the event."""
+        start = self.default_pose if measured is None else np.asarray(measured, float)
+        self._soft_start(np.clip(start, self.lower, self.upper), now_s)
+        return f'active: soft start over {self.soft_start_s:g} s'
+
+    def deactivate(self) -> np.ndarray | None:
+        """Stop acting; return the safe behaviour's command to send once (None: nothing)."""
+        out = self._safe_output()
+        self.state = INACTIVE
+        return out
+
+    def estop(self, reason: str) -> str | None:
+        """Latch the emergency stop; return the event (None if it was latched already)."""
+        if self.state == ESTOP:
+            return None
+        self.state, self.reason = ESTOP, reason
+        return f'emergency stop ({reason}): {self.safe} until ~/estop_reset'
+
+    def reset_estop(self, now_s: float, measured: np.ndarray | None = None) -> str | None:
+        """Release a latched e-stop through a soft start; return the event (None: not latched)."""
+        if self.state != ESTOP:
+            return None
+        start = self.last if self.last is not None else measured
+        self.state = INACTIVE
+        self.activate(now_s, start)
+        return 'emergency stop reset: soft start'
+
+    def tick(self, proposed: np.ndarray | None, problem: str | None,
+             now_s: float) -> tuple[np.ndarray | None, str | None]:
+        """Return this tick's command (None: send nothing) and the event, if the state changed."""
+        if self.state in (INACTIVE, ESTOP):
+            return (self._safe_output() if self.state == ESTOP else None), None
+        event = None
+        if problem is not None or proposed is None:
+            if self.state != SAFE:
+                self.state, self.reason = SAFE, problem or 'no command'
+                event = f'safe behaviour ({self.safe}): {self.reason}'
+            return self._safe_output(), event
+        if self.state == SAFE:  # fresh input again: back through a soft start
+            start = self.last if self.last is not None else self.default_pose
+            self._soft_start(start, now_s)
+            event = f'input fresh again: soft start from the last command ({self.reason} ended)'
+        target = np.clip(np.asarray(proposed, float), self.lower, self.upper)
+        if self.state == SOFT_START:
+            alpha = 1.0 if self.soft_start_s == 0 else min(1.0, (now_s - self.t0) /
+                                                           self.soft_start_s)
+            target = self.start + alpha * (target - self.start)
+            if alpha >= 1.0:
+                self.state = RUNNING
+        return self._send(target), event
+
+    def _soft_start(self, start: np.ndarray, now_s: float) -> None:
+        """Enter the soft start from ``start`` at ``now_s``."""
+        self.state, self.start, self.t0, self.reason = SOFT_START, np.asarray(start, float), \
+            now_s, ''
+
+    def _safe_output(self) -> np.ndarray | None:
+        """Return the safe behaviour's command (None for ``stop``, or ``hold`` with none sent)."""
+        if self.safe == 'stop':
+            return None
+        if self.safe == 'hold':
+            return None if self.last is None else self.last.copy()
+        return self._send(self.default_pose)
+
+    def _send(self, target: np.ndarray) -> np.ndarray:
+        """Apply the rate limit from the last command and the limits; remember it as sent."""
+        if self.rate_limit > 0 and self.last is not None:
+            target = self.last + np.clip(target - self.last, -self.rate_limit, self.rate_limit)
+        self.last = np.clip(target, self.lower, self.upper)
+        return self.last.copy()
