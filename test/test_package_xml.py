@@ -19,6 +19,8 @@ ROSDEP = {
     'rclpy': 'rclpy', 'ament_index_python': 'ament_index_python', 'std_msgs': 'std_msgs',
     'sensor_msgs': 'sensor_msgs', 'std_srvs': 'std_srvs', 'diagnostic_msgs': 'diagnostic_msgs',
     'rosgraph_msgs': 'rosgraph_msgs', 'rcl_interfaces': 'rcl_interfaces',
+    'builtin_interfaces': 'builtin_interfaces', 'geometry_msgs': 'geometry_msgs',
+    'nav_msgs': 'nav_msgs', 'trajectory_msgs': 'trajectory_msgs',
     'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'torch': 'python3-torch',
     'gymnasium': 'python3-gymnasium-pip', 'mujoco': 'python3-mujoco-pip',
     'matplotlib': 'python3-matplotlib', 'tqdm': 'python3-tqdm',

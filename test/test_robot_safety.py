@@ -75,7 +75,9 @@ def test_a_problem_enters_the_safe_behaviour_at_once_and_fresh_input_leaves_it(s
         assert out is None
     else:
         np.testing.assert_allclose(out, expected)
-    assert g.tick(np.array([0.9, 0.9]), 'still stale', 2 * PERIOD)[1] is None  # logged once
+    # the same problem, older: not logged again; another problem: logged
+    assert g.tick(np.array([0.9, 0.9]), "source 'joints': 68.0 ms old", 2 * PERIOD)[1] is None
+    assert 'foot' in g.tick(None, "joint 'foot' missing", 2 * PERIOD)[1]
     out, event = g.tick(np.array([0.9, 0.9]), None, 3 * PERIOD)
     assert event is not None and 'fresh again' in event and g.state == 'running'
     np.testing.assert_allclose(out, [0.9, 0.9])

@@ -6,6 +6,7 @@ publishes an observation and steps when the action for it arrives (paired by the
 layout label, see ``sspg_ros.data.transition``); real-time mode steps every control period with the
 latest action, as hardware would. The stepping rules are ROS-free (``sspg_ros.envs.loop``), the
 publishers in ``sspg_ros.ros.sim_topics``; topics, parameters and QoS are listed in docs/nodes.md.
+``-p interface:=robot`` makes it a ros2_control MuJoCo robot as well (``sspg_ros.ros.sim_robot``).
 """
 
 from __future__ import annotations
@@ -33,7 +34,8 @@ from sspg_ros.ros.messages import diagnostics, first_label, status
 from sspg_ros.ros.params import declare_all, Param
 from sspg_ros.ros.qos import check_qos_overrides, CONTROL_QOS, LATCHED_QOS
 from sspg_ros.ros.run import run_node
-from sspg_ros.ros.sim_topics import ARRAY, SimTopics
+from sspg_ros.ros.sim_robot import make_topics, robot_info, ROBOT_PARAMS, robot_params, wall_period
+from sspg_ros.ros.sim_topics import ARRAY
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
@@ -74,7 +76,7 @@ PARAMS = (
     Param('action_repeat', 1, 'apply each action this many simulator steps, summing the '
           'rewards (a pixel policy from config/paper_dmc_pixels.yaml was trained with 2)',
           ints=(1, 100)),
-)
+) + ROBOT_PARAMS  # interface, clock, real_time_factor (sspg_ros.ros.sim_robot)
 LIVE = {p.name: p for p in PARAMS if p.live}
 # a live parameter's value -> (SimLoop attribute, value in the loop's units)
 LIVE_ATTRIBUTES = {
@@ -100,14 +102,14 @@ class SimBridge(Node):
     def __init__(self) -> None:
         super().__init__('sim_bridge')
         check_qos_overrides(self)
-        p = declare_all(self, PARAMS)
+        p = robot_params(self, declare_all(self, PARAMS))  # interface:=robot: realtime
         env_cfg = Config().replace('train', env=p.env, observation=p.observation,
                                    action_repeat=p.action_repeat)
         env_cfg = env_cfg.replace('pixels', size=p.render_size, camera=p.camera)
         sim = EnvStepper(make_env(p.env, p.max_episode_steps, env_cfg), p.seed)
         period = sim.env.control_period or 0.01
         self.graph = GraphWatch(self)
-        self.topics = SimTopics(self, self.graph, p.observation == 'pixels', p.camera_frame)
+        self.topics = make_topics(self, self.graph, p, sim)  # robot: also joint_states...
         self.loop = SimLoop(
             sim, self.topics, mode=p.mode, period_s=period, episodes=p.episodes,
             pixels=p.observation == 'pixels', timeout_s=p.action_timeout_ms * 1e-3,
@@ -115,7 +117,8 @@ class SimBridge(Node):
         self.wait_for_subscribers = p.wait_for_subscribers
         info = dict(sim.env.spec.to_dict(), control_period_s=period,
                     max_episode_steps=p.max_episode_steps, seed=p.seed, mode=p.mode,
-                    observation=p.observation, action_repeat=p.action_repeat)
+                    observation=p.observation, action_repeat=p.action_repeat,
+                    **robot_info(self.topics))
         if p.observation == 'pixels':
             info.update(camera_frame=p.camera_frame, render_size=p.render_size)
         self.topics.env_pub.publish(String(data=json.dumps(info)))
@@ -132,7 +135,7 @@ class SimBridge(Node):
         if p.mode == 'lockstep':
             self.create_timer(0.02, self.lockstep_tick)
         else:
-            self.create_timer(p.period_ms * 1e-3 or period, self.realtime_tick)
+            self.create_timer(wall_period(p, period), self.realtime_tick)
         self.create_timer(1.0, self.publish_diagnostics)
         # the action thread starts last, once every attribute it touches exists
         self.actions = FastSubscription(

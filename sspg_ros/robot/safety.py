@@ -14,7 +14,8 @@ docs/robots.md ("Safety") describes them for a user.
   lies between its start and the policy's command, so it never overshoots either;
 - **rate limit**: no joint's output changes by more than ``rate_limit`` per tick (0: no limit);
 - **limits**: every output is clipped to the command map's per-joint limits;
-- **safe behaviour** while any input is stale, missing or non-finite (``problem`` given):
+- **safe behaviour** while any input is stale, missing or non-finite (``problem`` given; logged
+  when it begins and when the problem becomes another, not at every tick):
   ``hold`` repeats the last command sent, ``default_pose`` goes to the default pose (at the rate
   limit), ``stop`` sends nothing; fresh input leaves it by itself, through a soft start from the
   last command;
@@ -27,6 +28,7 @@ the node to log once and report on ``/diagnostics``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import re
 from typing import Mapping
 
 import numpy as np
@@ -47,7 +49,7 @@ class SourceWatch:
 
     def __post_init__(self) -> None:
         """Start with nothing received from any source."""
-        self.latest = {name: None for name in self.topics}
+        self.latest = dict.fromkeys(self.topics)
 
     def put(self, name: str, sample: Sample) -> None:
         """Keep ``sample`` as the newest of source ``name``."""
@@ -64,6 +66,11 @@ class SourceWatch:
                 age = (now_ns - sample.stamp_ns) * 1e-6
                 out.append(f'{where}: {age:.1f} ms old (max_age_ms {self.max_age_ns * 1e-6:g})')
         return out
+
+
+def _kind(problem: str) -> str:
+    """Return ``problem`` without its numbers: a stale source's growing age is one problem."""
+    return re.sub(r'[0-9.]+', '#', problem)
 
 
 class CommandGuard:
@@ -120,8 +127,9 @@ class CommandGuard:
             return (self._safe_output() if self.state == ESTOP else None), None
         event = None
         if problem is not None or proposed is None:
-            if self.state != SAFE:
-                self.state, self.reason = SAFE, problem or 'no command'
+            reason = problem or 'no command'
+            if self.state != SAFE or _kind(reason) != _kind(self.reason):  # new, or another
+                self.state, self.reason = SAFE, reason
                 event = f'safe behaviour ({self.safe}): {self.reason}'
             return self._safe_output(), event
         if self.state == SAFE:  # fresh input again: back through a soft start

@@ -97,6 +97,7 @@ def declare(
     float_range: tuple[float, float] | None = None,
     choices: Sequence[str] | None = None,
     strict: bool = False,
+    problems: list[str] | None = None,
 ) -> Any:
     """
     Declare a parameter; a start-up value that fails ``check_value`` is logged and replaced.
@@ -104,7 +105,9 @@ def declare(
     The node stays up with the default instead of dying on a bad ``-p``. With ``strict`` the
     value is refused instead (``SspgError``: the node does not start, exit status 2), for the
     parameters where running on the default would do something the user did not ask for (a
-    recorder's compression). Doubles accept integer literals (dynamic typing) and are
+    recorder's compression). With a ``problems`` list the problem is appended to it instead of
+    logged, and the default declared: the caller refuses to go on (a lifecycle node's configure,
+    which then fails saying why). Doubles accept integer literals (dynamic typing) and are
     range-checked like doubles.
     """
     text = description if not choices else f'{description} (one of {list(choices)})'
@@ -127,8 +130,11 @@ def declare(
     given = override.value if override is not None else '?'
     if strict:
         raise SspgError(f'parameter {name}={given!r}: {problem}')
-    node.get_logger().error(
-        f'parameter {name}={given!r}: {problem}; using the default {default!r}')
+    if problems is not None:
+        problems.append(f'parameter {name}={given!r}: {problem}')
+    else:
+        node.get_logger().error(
+            f'parameter {name}={given!r}: {problem}; using the default {default!r}')
     return node.declare_parameter(name, default, desc, ignore_override=True).value
 
 
@@ -160,10 +166,12 @@ class Param:
         return float(value) if isinstance(self.default, float) else value
 
 
-def declare_all(node: Node, table: Sequence[Param]) -> SimpleNamespace:
+def declare_all(node: Node, table: Sequence[Param],
+                problems: list[str] | None = None) -> SimpleNamespace:
     """Declare every parameter of ``table`` (``declare``); return their values by name."""
     return SimpleNamespace(**{
         p.name: declare(node, p.name, p.default, p.text, read_only=not p.live, int_range=p.ints,
-                        float_range=p.floats, choices=p.choices, strict=p.strict)
+                        float_range=p.floats, choices=p.choices, strict=p.strict,
+                        problems=problems)
         for p in table
     })

@@ -1,0 +1,353 @@
+"""
+policy_node's robot interface: robot messages in, commands out, on the robot's clock.
+
+``RobotIO`` is what ``policy_node -p interface:=robot`` adds to the node (docs/robots.md):
+
+- one subscription per source of the interface spec (``sspg_ros.robot.spec``): ``JointState``,
+  ``Imu``, ``Odometry``, ``Twist``, with sensor-data QoS (best effort, as drivers publish) unless
+  ``sensor_qos:=reliable``; each keeps only its newest sample (``SourceWatch``);
+- a control thread ticking at ``control_rate_hz`` on the node's clock (ROS time: ``use_sim_time``
+  and ``/clock`` work), the thread the real-time settings apply to, as ros2_control's controller
+  manager runs its update loop. Each tick assembles the observation (``robot.terms.Observer``),
+  reasons once (``PolicyHost.decide``), maps the action into the robot's units
+  (``CommandMap``), passes it through the guards (``robot.safety.CommandGuard``) and publishes
+  it: a forward command (``std_msgs/Float64MultiArray`` in the controller's joint order) or a
+  one-point ``trajectory_msgs/JointTrajectory``;
+- with ``phase_lock`` (the default), ticks that keep ``tick_offset_ms`` after the stamps of the
+  first term's source, slewing by at most an eighth of a period per tick. A driver stamps its
+  state as it reads it, so each command is computed from the newest state and leaves before the
+  driver's next cycle, as in a ros2_control loop (read, update, write). Unlocked, a tick falls
+  anywhere in the driver's period, and a command is often computed from the state before;
+- ``~/tick`` (``Float64MultiArray``: the tick's scheduled instant, its start and the command's
+  publication, ROS time in ns), so lateness is measured where the command leaves;
+- the emergency stop: ``~/estop`` (``std_msgs/Bool``, true latches it) and the ``~/estop`` and
+  ``~/estop_reset`` services (``std_srvs/Trigger``).
+
+Every state change of the guard is logged once and reported on ``/diagnostics`` (``values``).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any, Callable
+
+from builtin_interfaces.msg import Duration
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+import numpy as np
+from rclpy.exceptions import NotInitializedException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from rclpy.time import Time
+from sensor_msgs.msg import Imu, JointState
+from sspg_ros.errors import InputError
+from sspg_ros.policy_host import PolicyHost
+from sspg_ros.robot.safety import CommandGuard, SAFE_BEHAVIOURS, SourceWatch
+from sspg_ros.robot.samples import JointSample
+from sspg_ros.robot.spec import load_spec, robot_spec_of, RobotSpec
+from sspg_ros.robot.terms import CommandMap, Observer
+from sspg_ros.ros import realtime, robot_msgs
+from sspg_ros.ros.graph import GraphWatch
+from sspg_ros.ros.params import Param
+from sspg_ros.ros.qos import qos_profile, STATS_QOS
+from std_msgs.msg import Bool, Float64MultiArray
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+# a source's type in the spec -> (message class, its type name, sample from a message)
+SOURCE_TYPES: dict[str, tuple[Any, str, Callable[..., Any]]] = {
+    'joint_state': (JointState, 'sensor_msgs/msg/JointState', robot_msgs.sample_from_joint_state),
+    'imu': (Imu, 'sensor_msgs/msg/Imu', robot_msgs.sample_from_imu),
+    'odometry': (Odometry, 'nav_msgs/msg/Odometry', robot_msgs.sample_from_odometry),
+    'twist': (Twist, 'geometry_msgs/msg/Twist', robot_msgs.sample_from_twist),
+}
+
+# policy_node's robot-mode parameters (the node's table takes them in)
+ROBOT_PARAMS = (
+    Param('robot', '', 'robot: the interface spec (a name in config/robots or a path); empty: '
+          "the checkpoint's own"),
+    Param('control_rate_hz', 0.0, "robot: ticks per second (ROS time); 0: the spec's",
+          floats=(0.0, 10000.0)),
+    Param('max_age_ms', 50.0, 'robot: a source older than this by its header stamp is stale',
+          floats=(0.1, 1e6)),
+    Param('safe_behaviour', 'hold', 'robot: on stale, missing or non-finite input and on '
+          'e-stop: hold the last command, go to the default pose, or stop publishing',
+          choices=SAFE_BEHAVIOURS),
+    Param('soft_start_s', 1.0, "robot: seconds from the start pose to the policy's command",
+          floats=(0.0, 600.0)),
+    Param('soft_start_from', 'auto', "robot: the soft start's first pose: 'measured' (the "
+          "command joints' positions), 'default_pose', or 'auto' (measured for a position "
+          'interface)', choices=('auto', 'measured', 'default_pose')),
+    Param('rate_limit', 0.0, "robot: largest change of a joint's command per tick (its "
+          'units); 0: none', floats=(0.0, 1e6)),
+    Param('phase_lock', True, 'robot: keep each tick tick_offset_ms after the stamps of the '
+          "first term's source, so commands answer the newest state"),
+    Param('tick_offset_ms', 1.0, 'robot, phase_lock: how long after the source stamps its state '
+          'a tick comes (the transport latency and a margin)', floats=(0.0, 1000.0)),
+    Param('sensor_qos', 'sensor_data', "robot: the sources' QoS: 'sensor_data' (best effort, "
+          "matches any driver) or 'reliable'", choices=('sensor_data', 'reliable')),
+    # robot mode: real-time settings of the control thread, as ros2_control names them
+    Param('cpu_affinity', -1, 'robot: pin the control thread to this CPU (-1: leave as is)',
+          ints=(-1, 1023)),
+    Param('thread_priority', 0, 'robot: SCHED_FIFO priority of the control thread, 1-99 (0: '
+          'leave as is; a warning where not permitted)', ints=(0, 99)),
+    Param('lock_memory', False, "robot: lock the process's memory (mlockall): no page faults"),
+    Param('gc', 'default', "robot: 'between_ticks': no automatic garbage collection; the young "
+          "generation is collected after each tick's command is out", choices=realtime.GC_MODES),
+)
+
+
+def spec_for(robot: str, host: PolicyHost) -> RobotSpec:
+    """
+    Return the interface spec to drive the robot with.
+
+    That is ``robot`` (a name or a path), or else the one the checkpoint was trained with; a spec
+    whose observation terms differ from the trained one is refused.
+    """
+    trained = robot_spec_of(host.meta, f'checkpoint {host.path}')
+    spec = load_spec(robot) if robot else trained
+    if spec is None:
+        raise InputError(f'robot: checkpoint {host.path} carries no interface spec; name one '
+                         '(-p robot:=<name in config/robots or a path>)')
+    if trained is not None and spec.to_dict()['observation'] != trained.to_dict()['observation']:
+        raise InputError(f'robot={robot!r}: its observation terms differ from those the policy '
+                         f'was trained with (checkpoint {host.path}, robot {trained.name!r})')
+    return spec
+
+
+class RobotIO:
+    """The robot-mode side of policy_node: sources, the control thread, commands, the e-stop."""
+
+    def __init__(self, node: Node, host: PolicyHost, spec: RobotSpec, graph: GraphWatch,
+                 p: Any, on_event: Callable[[str, str], None]) -> None:
+        """Check the spec against the loaded policy and create the entities (no thread yet)."""
+        assert host.actor is not None
+        actor_spec = host.actor.spec
+        problem = spec.check_policy(actor_spec.obs_dim, actor_spec.action_dim)
+        if problem:
+            raise InputError(f'robot={spec.name!r}: {problem}')
+        self.node, self.host, self.spec, self.on_event = node, host, spec, on_event
+        self.low = np.asarray(actor_spec.action_low, float)
+        self.high = np.asarray(actor_spec.action_high, float)
+        self.observer, self.map = Observer(spec), CommandMap(spec.command)
+        rate = p.control_rate_hz or spec.control_rate_hz
+        self.period_ns = int(round(1e9 / rate))
+        self.watch = SourceWatch({n: s.topic for n, s in spec.sources.items()},
+                                 int(p.max_age_ms * 1e6))
+        self.guard = CommandGuard(self.map.default_pose, self.map.lower, self.map.upper,
+                                  safe=p.safe_behaviour, soft_start_s=p.soft_start_s,
+                                  rate_limit=p.rate_limit)
+        self.soft_start_from = p.soft_start_from
+        self.rt = realtime.RealtimeSettings.from_params(p.cpu_affinity, p.thread_priority,
+                                                        p.lock_memory, p.gc)
+        self.settings: dict[str, str] = {}  # what each real-time setting ended as
+        self.last_action = np.zeros(actor_spec.action_dim)
+        self.problem: str | None = None  # why the last tick was not the policy's, if so
+        self.ticks = self.safe_ticks = 0
+        self.phase_lock, self.offset_ns = p.phase_lock, int(p.tick_offset_ms * 1e6)
+        # the source the ticks lock to: the first term's (a robot's joint states, typically)
+        self.lead = next((t.source for t in spec.observation if t.source), None)
+        self.thread: threading.Thread | None = None
+        self.stopping = threading.Event()
+        self.lock = threading.Lock()  # the guard: the control thread and the e-stop services
+        self.missed = 0  # ticks skipped because the one before ran past their instant
+        sensor = qos_profile_sensor_data if p.sensor_qos == 'sensor_data' else qos_profile(10)
+        self.entities: list[Any] = []
+        for name, source in spec.sources.items():
+            cls, type_name, convert = SOURCE_TYPES[source.type]
+            self.entities.append(graph.watch(node.create_subscription(
+                cls, source.topic, self._keeper(name, convert), sensor), type_name))
+        command = spec.command
+        if command.message == 'trajectory':
+            pub = node.create_publisher(JointTrajectory, command.topic, qos_profile(1))
+            self.command_pub = graph.watch(pub, 'trajectory_msgs/msg/JointTrajectory')
+        else:
+            pub = node.create_publisher(Float64MultiArray, command.topic, qos_profile(1))
+            self.command_pub = graph.watch(pub, 'std_msgs/msg/Float64MultiArray')
+        self.tick_pub = node.create_publisher(Float64MultiArray, '~/tick', STATS_QOS)
+        self.entities += [
+            self.command_pub, self.tick_pub,
+            node.create_subscription(Bool, '~/estop', self._on_estop_topic, qos_profile(10)),
+            node.create_service(Trigger, '~/estop', self._on_estop),
+            node.create_service(Trigger, '~/estop_reset', self._on_estop_reset),
+        ]
+
+    def _keeper(self, name: str, convert: Callable[..., Any]) -> Callable[[Any], None]:
+        """Return the callback that keeps source ``name``'s newest message as a sample."""
+        if convert is robot_msgs.sample_from_twist:  # no header: the receipt time stands in
+            return lambda msg: self.watch.put(name, convert(msg, self.now_ns()))
+        return lambda msg: self.watch.put(name, convert(msg))
+
+    def now_ns(self) -> int:
+        """Return the node's ROS time in ns."""
+        return self.node.get_clock().now().nanoseconds
+
+    # ----- the lifecycle -----
+
+    def activate(self) -> None:
+        """Forget the histories, begin the soft start and start the control thread."""
+        self.observer.reset()
+        self.last_action = np.zeros_like(self.last_action)
+        with self.lock:
+            self.on_event('info', self.guard.activate(self.now_ns() * 1e-9, self.measured()))
+        self.stopping.clear()
+        self.thread = threading.Thread(target=self._run, name='control', daemon=True)
+        self.thread.start()
+
+    def deactivate(self) -> None:
+        """Stop the control thread and send the safe behaviour's command once."""
+        if self.thread is not None:
+            self.stopping.set()
+            self.thread.join(timeout=max(1.0, 3 * self.period_ns * 1e-9))
+            self.thread = None
+        with self.lock:
+            out = self.guard.deactivate()
+        if out is not None and self.node.context.ok():
+            self.publish(out)
+
+    def _run(self) -> None:
+        """Run the control thread: sleep until each tick's instant (ROS time), tick, plan the next."""
+        self.settings = realtime.apply(self.rt, self.node.get_logger())
+        clock, period = self.node.get_clock(), self.period_ns
+        due = clock.now().nanoseconds + period
+        try:
+            while not self.stopping.is_set() and self.node.context.ok():
+                if not clock.sleep_until(Time(nanoseconds=due, clock_type=clock.clock_type),
+                                         self.node.context):
+                    continue  # the time source changed (use_sim_time set): try again
+                if self.stopping.is_set():
+                    break
+                self.tick(due)
+                due += period
+                behind = clock.now().nanoseconds - due
+                if behind > 0:  # this tick ran past the next one's instant: skip, as rcl does
+                    skipped = behind // period + 1
+                    self.missed += skipped
+                    due += skipped * period
+                due = self._phase(due)
+        except (NotInitializedException, ExternalShutdownException):
+            pass  # the context shut down under the sleep: the node is closing
+        finally:
+            realtime.restore(self.rt)
+
+    def _phase(self, due: int) -> int:
+        """Move the next tick towards ``tick_offset_ms`` after the first source's stamp."""
+        sample = self.watch.latest.get(self.lead)
+        if not self.phase_lock or sample is None:
+            return due
+        period = self.period_ns
+        target = sample.stamp_ns + self.offset_ns
+        target += round((due - target) / period) * period  # the instant nearest to ``due``
+        return due + max(-period // 8, min(period // 8, target - due))
+
+    def close(self) -> None:
+        """Deactivate and destroy every entity this interface created."""
+        self.deactivate()
+        for entity in self.entities:
+            for destroy in ('destroy_subscription', 'destroy_publisher', 'destroy_service'):
+                try:
+                    if getattr(self.node, destroy)(entity):
+                        break
+                except (TypeError, AttributeError):
+                    continue
+
+    def measured(self) -> np.ndarray | None:
+        """Return the command joints' measured positions (a position interface), else None."""
+        if self.soft_start_from == 'default_pose' or (
+                self.soft_start_from == 'auto' and self.spec.command.interface != 'position'):
+            return None
+        for sample in self.watch.latest.values():
+            if isinstance(sample, JointSample) and len(sample.position) == len(sample.name):
+                where = dict(zip(sample.name, sample.position))
+                if all(j in where for j in self.map.joints):
+                    return np.array([where[j] for j in self.map.joints])
+        return None
+
+    # ----- the control path -----
+
+    def tick(self, scheduled: int) -> None:
+        """One control period: observe, reason, map, guard, publish; then ``~/tick``."""
+        started = self.now_ns()
+        t0 = time.perf_counter()
+        problems = self.watch.problems(started)
+        proposed = None
+        problem = '; '.join(problems) if problems else None
+        if problem is None:
+            try:
+                obs = self.observer(self.watch.latest, self.last_action)
+            except InputError as e:
+                problem = str(e)
+        if problem is None:
+            emitted: list[np.ndarray] = []
+            self.host.decide('', obs, t0, lambda a, label: emitted.append(a))
+            if emitted:
+                self.last_action = np.asarray(emitted[0], float)
+                proposed = self.map(self.last_action, self.low, self.high)
+            else:
+                problem = 'the policy gave no finite action'
+        with self.lock:
+            out, event = self.guard.tick(proposed, problem, started * 1e-9)
+        self.problem = problem
+        if out is not None:
+            self.publish(out)
+        self.tick_pub.publish(Float64MultiArray(data=[float(scheduled), float(started),
+                                                      float(self.now_ns())]))
+        self.ticks += 1
+        self.safe_ticks += problem is not None
+        if event:
+            self.on_event('warn' if problem else 'info', event)
+        realtime.after_tick(self.rt)  # gc:=between_ticks: the young generation, off the path
+
+    def publish(self, command: np.ndarray) -> None:
+        """Send one command in the controller's joint order."""
+        values = [float(x) for x in command]
+        if self.spec.command.message == 'trajectory':
+            point = JointTrajectoryPoint(positions=values, time_from_start=Duration(
+                sec=0, nanosec=self.period_ns))
+            msg = JointTrajectory(joint_names=list(self.map.joints), points=[point])
+            self.command_pub.publish(msg)
+        else:
+            self.command_pub.publish(Float64MultiArray(data=values))
+
+    # ----- the emergency stop -----
+
+    def _on_estop_topic(self, msg: Bool) -> None:
+        """Latch the e-stop on a true ``~/estop`` message (false does not release it)."""
+        if msg.data:
+            self._estop(f"topic '{self.node.get_name()}/estop'")
+
+    def _estop(self, reason: str) -> str:
+        """Latch the e-stop, send the safe command at once; return what happened."""
+        with self.lock:
+            event = self.guard.estop(reason)
+            out = self.guard.tick(None, None, self.now_ns() * 1e-9)[0] if event else None
+        if event is None:
+            return 'emergency stop already latched'
+        self.on_event('warn', event)
+        if out is not None:
+            self.publish(out)
+        return event
+
+    def _on_estop(self, request: Trigger.Request, response: Trigger.Response) -> Any:
+        """``~/estop``: latch the emergency stop."""
+        response.success, response.message = True, self._estop('service ~/estop')
+        return response
+
+    def _on_estop_reset(self, request: Trigger.Request, response: Trigger.Response) -> Any:
+        """``~/estop_reset``: release a latched e-stop through a soft start."""
+        with self.lock:
+            event = self.guard.reset_estop(self.now_ns() * 1e-9, self.measured())
+        response.success = event is not None
+        response.message = event or 'no emergency stop latched'
+        if event:
+            self.on_event('info', event)
+        return response
+
+    def values(self) -> dict[str, Any]:
+        """Return what ``/diagnostics`` reports of the robot interface."""
+        return {'robot': self.spec.name, 'robot_state': self.guard.state,
+                'robot_problem': self.problem or '', 'ticks': self.ticks,
+                'ticks_in_safe_behaviour': self.safe_ticks, 'ticks_missed': self.missed,
+                'control_rate_hz': 1e9 / self.period_ns, **self.settings}

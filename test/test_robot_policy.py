@@ -1,0 +1,186 @@
+"""
+policy_node in robot mode, installed by colcon, driven over real DDS by a test-side robot.
+
+The probe publishes Hopper's six joints as a ``sensor_msgs/JointState`` (its own order, stamped
+with its clock) and reads the forward commands, ``~/tick`` and ``/rosout``. Covered: the standard
+lifecycle services; a stale source entering the safe behaviour within one period and fresh input
+leaving it; a missing joint named; the latched e-stop and its reset; bad start-up input failing
+configure with the node left unconfigured.
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+
+from harness import Probe, Process
+from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+import numpy as np
+import pytest
+from rcl_interfaces.msg import Log
+import rclpy.qos
+from sensor_msgs.msg import JointState
+from sspg_ros.ros.qos import STATS_QOS
+from std_msgs.msg import Bool, Float64MultiArray
+from std_srvs.srv import Trigger
+
+# Hopper-v5 at its reset pose, in an order of the robot's own (not the model's)
+JOINTS = ('foot_joint', 'rootz', 'thigh_joint', 'rootx', 'leg_joint', 'rooty')
+POSITION = {'rootx': 0.0, 'rootz': 1.25, 'rooty': 0.0, 'thigh_joint': 0.01, 'leg_joint': -0.01,
+            'foot_joint': 0.02}
+PERIOD_S = 0.008  # Hopper's control period (125 Hz)
+DEPTH = rclpy.qos.QoSProfile(depth=5000)
+ROSOUT = rclpy.qos.QoSProfile(depth=1000, reliability=rclpy.qos.ReliabilityPolicy.RELIABLE,
+                              durability=rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class FakeRobot:
+    """The probe's side of a robot: a JointState at 250 Hz while ``publishing``; joints kept."""
+
+    def __init__(self, probe: Probe, joints: tuple[str, ...] = JOINTS) -> None:
+        self.probe, self.joints, self.publishing = probe, joints, threading.Event()
+        self.pub = probe.node.create_publisher(JointState, 'joint_states', 10)
+        self.last_stamp_ns = 0
+        probe.node.create_timer(0.004, self.publish)
+
+    def publish(self) -> None:
+        """Send the pose, stamped now, while publishing."""
+        if not self.publishing.is_set():
+            return
+        now = self.probe.node.get_clock().now()
+        msg = JointState(name=list(self.joints), position=[POSITION[j] for j in self.joints],
+                         velocity=[0.0] * len(self.joints), effort=[0.0] * len(self.joints))
+        msg.header.stamp = now.to_msg()
+        self.pub.publish(msg)
+        self.last_stamp_ns = now.nanoseconds
+
+
+def change(probe: Probe, transition: int) -> bool:
+    """Ask policy_node for a lifecycle transition through its standard service."""
+    return probe.call(ChangeState, '/policy_node/change_state',
+                      ChangeState.Request(transition=Transition(id=transition))).success
+
+
+def state(probe: Probe) -> int:
+    """Return policy_node's lifecycle state id."""
+    return probe.call(GetState, '/policy_node/get_state', GetState.Request()).current_state.id
+
+
+def logged(logs: list, pattern: str) -> list[str]:
+    """Return policy_node's /rosout lines matching ``pattern``."""
+    return [m.msg for m in list(logs) if m.name == 'policy_node' and re.search(pattern, m.msg)]
+
+
+def test_lifecycle_watchdog_and_estop_over_dds(install, domain, probe, procs, tmp_path):
+    robot = FakeRobot(probe)
+    commands = probe.subscribe(Float64MultiArray, 'commands', DEPTH)
+    ticks = probe.subscribe(Float64MultiArray, '/policy_node/tick', STATS_QOS)
+    logs = probe.subscribe(Log, '/rosout', ROSOUT)
+    params = {'interface': 'robot', 'robot': 'hopper', 'autostart': False,
+              'safe_behaviour': 'default_pose', 'max_age_ms': 40.0, 'soft_start_s': 0.2}
+    procs.append(Process(install, 'policy_node', params, domain, tmp_path))
+    assert state(probe) == State.PRIMARY_STATE_UNCONFIGURED
+    assert change(probe, Transition.TRANSITION_CONFIGURE)
+    assert state(probe) == State.PRIMARY_STATE_INACTIVE
+    assert not commands  # configured, not active: nothing goes out
+    robot.publishing.set()
+    assert change(probe, Transition.TRANSITION_ACTIVATE)
+    assert state(probe) == State.PRIMARY_STATE_ACTIVE
+    probe.wait_for(lambda: len(commands) > 60, 60, 'commands after activation')
+    policy = [np.array(c.data) for c in list(commands)[-10:]]
+    assert all(len(c) == 3 and np.all(np.abs(c) <= 1.0) for c in policy)
+    assert any(np.abs(c).max() > 1e-6 for c in policy)  # the policy's, not the default pose
+
+    # a stale source: the safe behaviour (the default pose) within one period of going stale
+    robot.publishing.clear()
+    probe.wait_for(lambda: logged(logs, r'safe behaviour'), 30, 'the safe behaviour')
+    line = logged(logs, r'safe behaviour')[0]
+    age = float(re.search(r'([\d.]+) ms old', line).group(1))
+    late = max((t.data[1] - t.data[0]) * 1e-6 for t in list(ticks))  # ticks' own lateness
+    assert 40.0 < age <= 40.0 + PERIOD_S * 1e3 + late + 1.0, (line, late)
+    n = len(commands)
+    probe.wait_for(lambda: len(commands) > n + 5, 30, 'safe commands')
+    assert all(np.allclose(c.data, 0.0) for c in list(commands)[n + 1:n + 5])
+    # fresh input again: left by itself, through a soft start
+    robot.publishing.set()
+    probe.wait_for(lambda: logged(logs, 'fresh again'), 30, 'the recovery')
+    n = len(commands)
+    probe.wait_for(lambda: len(commands) > n + 40, 30, 'commands after recovery')
+    assert any(np.abs(c.data).max() > 1e-6 for c in list(commands)[-10:])
+
+    # the e-stop: latched (whatever the input) until reset
+    answer = probe.call(Trigger, '/policy_node/estop', Trigger.Request())
+    assert answer.success and 'emergency stop' in answer.message
+    n = len(commands)
+    probe.wait_for(lambda: len(commands) > n + 30, 30, 'commands under the e-stop')
+    assert all(np.allclose(c.data, 0.0) for c in list(commands)[n + 1:])
+    estop_pub = probe.node.create_publisher(Bool, '/policy_node/estop', 10)
+    estop_pub.publish(Bool(data=True))  # already latched: no change
+    assert probe.call(Trigger, '/policy_node/estop_reset', Trigger.Request()).success
+    assert not probe.call(Trigger, '/policy_node/estop_reset', Trigger.Request()).success
+    n = len(commands)
+    probe.wait_for(lambda: len(commands) > n + 40, 30, 'commands after the reset')
+    assert any(np.abs(c.data).max() > 1e-6 for c in list(commands)[-10:])
+
+    # deactivate: the safe command once, then nothing; cleanup and shutdown release
+    assert change(probe, Transition.TRANSITION_DEACTIVATE)
+    n = len(ticks)
+    assert change(probe, Transition.TRANSITION_CLEANUP)
+    assert state(probe) == State.PRIMARY_STATE_UNCONFIGURED
+    assert len(ticks) == n  # no tick since the deactivation answered
+    assert change(probe, Transition.TRANSITION_UNCONFIGURED_SHUTDOWN)
+    assert state(probe) == State.PRIMARY_STATE_FINALIZED
+    assert 'Traceback' not in procs[0].output()
+
+
+def test_a_missing_joint_is_named_and_holds_the_safe_behaviour(install, domain, probe, procs,
+                                                               tmp_path):
+    robot = FakeRobot(probe, tuple(j for j in JOINTS if j != 'foot_joint'))
+    logs = probe.subscribe(Log, '/rosout', ROSOUT)
+    commands = probe.subscribe(Float64MultiArray, 'commands', DEPTH)
+    robot.publishing.set()
+    procs.append(Process(install, 'policy_node', {'interface': 'robot', 'robot': 'hopper',
+                                                  'safe_behaviour': 'default_pose'},
+                         domain, tmp_path))
+    # first nothing received, then the JointState without the joint: a problem of its own
+    probe.wait_for(lambda: logged(logs, "safe behaviour.*joint 'foot_joint'"), 60,
+                   'the missing joint named')
+    probe.wait_for(lambda: len(commands) > 10, 30, 'safe commands')
+    assert all(np.allclose(c.data, 0.0) for c in list(commands))
+
+
+BAD_SPEC = """
+name: bad
+task: Hopper-v5
+control_rate_hz: 125
+sources:
+  joints: {type: joint_state, topic: joint_states}
+observation:
+  - {term: joint_position, source: joints, joints: [rootz, rooty, thigh_joint, leg_joint,
+     foot_joint], scale: 0}
+  - {term: joint_velocity, source: joints, joints: [rootx, rootz, rooty, thigh_joint, leg_joint,
+     foot_joint]}
+command: {joints: [thigh_joint, leg_joint, foot_joint], message: forward, topic: commands,
+          scale: 1.0, default_pose: [0, 0, 0], lower: [-1, -1, -1], upper: [1, 1, 1]}
+"""
+
+
+@pytest.mark.parametrize('params, fault', [
+    ({'mode': 'explre'}, "mode='explre'"),
+    ({'robot': 'BAD'}, 'scale'),
+    ({'robot': 'nonexistent_robot'}, 'nonexistent_robot'),
+])
+def test_bad_start_up_input_fails_configure_and_the_node_stays_unconfigured(
+        install, domain, probe, procs, tmp_path, params, fault):
+    if params.get('robot') == 'BAD':
+        (tmp_path / 'bad.yaml').write_text(BAD_SPEC)
+        params = {'robot': str(tmp_path / 'bad.yaml')}
+    logs = probe.subscribe(Log, '/rosout', ROSOUT)
+    node = Process(install, 'policy_node', {'interface': 'robot', **params}, domain, tmp_path)
+    procs.append(node)
+    probe.wait_for(lambda: logged(logs, 'configure failed'), 60, 'the configure failure')
+    assert fault in logged(logs, 'configure failed')[0]
+    assert state(probe) == State.PRIMARY_STATE_UNCONFIGURED
+    assert node.alive() and 'Traceback' not in node.output()
+    assert probe.node.count_publishers('commands') == 0
