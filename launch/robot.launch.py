@@ -53,7 +53,7 @@ def generate_launch_description():
                               description="policy checkpoint for env's task; empty: the one "
                               'shipped for env'),
         DeclareLaunchArgument('robot', default_value='',
-                              description="interface spec (config/robots name or path); empty: "
+                              description='interface spec (config/robots name or path); empty: '
                               "the checkpoint's own"),
         DeclareLaunchArgument('safe_behaviour', default_value='hold',
                               description='hold | default_pose | stop on stale input or e-stop'),

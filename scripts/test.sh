@@ -3,8 +3,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-disable} ROS_PYTHON_CHECK_FIELDS=1 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-# SSPG_TEST_WORKERS=2 runs two workers, each taking whole files (their module fixtures stay in
-# one process) and a slice of the ROS domain ids of its own (test/harness.py): 7:43-9:29 against
-# 14:20 in one process on an idle 2-core machine. One process stays the default (and CI's): in one
-# of four two-worker runs a test lost messages to the load (docs/training.md, "Tests").
-exec .venv/bin/python -m pytest -q -n "${SSPG_TEST_WORKERS:-0}" --dist loadfile test "$@"
+# Two pytest-xdist workers by default (SSPG_TEST_WORKERS=0: one process), each taking whole files
+# (their module fixtures stay in one process) and a slice of the ROS domain ids of its own
+# (test/harness.py). Times on an idle 2-core machine are in docs/training.md, "Tests".
+exec .venv/bin/python -m pytest -q -n "${SSPG_TEST_WORKERS:-2}" --dist loadfile --durations=15 test "$@"

@@ -166,15 +166,25 @@ command: {joints: [thigh_joint, leg_joint, foot_joint], message: forward, topic:
 """
 
 
+FOUR_JOINTS = BAD_SPEC.replace('scale: 0}', '}').replace(
+    'joints: [thigh_joint, leg_joint, foot_joint], message', 'joints: [thigh_joint, leg_joint, '
+    'foot_joint, rootx], message').replace('[0, 0, 0]', '[0, 0, 0, 0]').replace(
+    '[-1, -1, -1]', '[-1, -1, -1, -1]').replace('[1, 1, 1]', '[1, 1, 1, 1]')
+UNKNOWN_TERM = BAD_SPEC.replace('scale: 0}', '}').replace('term: joint_velocity',
+                                                         'term: joint_jerk')
+
+
 @pytest.mark.parametrize('params, fault', [
     ({'mode': 'explre'}, "mode='explre'"),
-    ({'robot': 'BAD'}, 'scale'),
+    ({'robot': BAD_SPEC}, 'scale'),
+    ({'robot': FOUR_JOINTS}, 'drives 4 joints'),
+    ({'robot': UNKNOWN_TERM}, "unknown term 'joint_jerk'"),
     ({'robot': 'nonexistent_robot'}, 'nonexistent_robot'),
-])
+], ids=['bad-mode', 'scale-0', 'wrong-joint-count', 'unknown-term', 'unknown-robot'])
 def test_bad_start_up_input_fails_configure_and_the_node_stays_unconfigured(
         install, domain, probe, procs, tmp_path, params, fault):
-    if params.get('robot') == 'BAD':
-        (tmp_path / 'bad.yaml').write_text(BAD_SPEC)
+    if '\n' in params.get('robot', ''):  # a spec's text: write it to a file
+        (tmp_path / 'bad.yaml').write_text(params['robot'])
         params = {'robot': str(tmp_path / 'bad.yaml')}
     logs = probe.subscribe(Log, '/rosout', ROSOUT)
     node = Process(install, 'policy_node', {'interface': 'robot', **params}, domain, tmp_path)

@@ -18,8 +18,9 @@ policy_node's robot interface: robot messages in, commands out, on the robot's c
   state as it reads it, so each command is computed from the newest state and leaves before the
   driver's next cycle, as in a ros2_control loop (read, update, write). Unlocked, a tick falls
   anywhere in the driver's period, and a command is often computed from the state before;
-- ``~/tick`` (``Float64MultiArray``: the tick's scheduled instant, its start and the command's
-  publication, ROS time in ns), so lateness is measured where the command leaves;
+- ``~/tick`` (``Float64MultiArray``: the tick's scheduled instant, its start, the command's
+  publication and the stamp of the lead source's sample it used, ROS time in ns), so lateness
+  is measured where the command leaves and the age of the state it answered is known;
 - the emergency stop: ``~/estop`` (``std_msgs/Bool``, true latches it) and the ``~/estop`` and
   ``~/estop_reset`` services (``std_srvs/Trigger``).
 
@@ -36,11 +37,8 @@ from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 import numpy as np
-from rclpy.exceptions import NotInitializedException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
-from rclpy.time import Time
 from sensor_msgs.msg import Imu, JointState
 from sspg_ros.errors import InputError
 from sspg_ros.policy_host import PolicyHost
@@ -48,10 +46,11 @@ from sspg_ros.robot.safety import CommandGuard, SAFE_BEHAVIOURS, SourceWatch
 from sspg_ros.robot.samples import JointSample
 from sspg_ros.robot.spec import load_spec, robot_spec_of, RobotSpec
 from sspg_ros.robot.terms import CommandMap, Observer
-from sspg_ros.ros import realtime, robot_msgs
+from sspg_ros.ros import compat, realtime, robot_msgs
 from sspg_ros.ros.graph import GraphWatch
 from sspg_ros.ros.params import Param
 from sspg_ros.ros.qos import qos_profile, STATS_QOS
+from sspg_ros.ros.run import helper_node
 from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -84,8 +83,9 @@ ROBOT_PARAMS = (
           'units); 0: none', floats=(0.0, 1e6)),
     Param('phase_lock', True, 'robot: keep each tick tick_offset_ms after the stamps of the '
           "first term's source, so commands answer the newest state"),
-    Param('tick_offset_ms', 1.0, 'robot, phase_lock: how long after the source stamps its state '
-          'a tick comes (the transport latency and a margin)', floats=(0.0, 1000.0)),
+    Param('tick_offset_ms', 2.0, 'robot, phase_lock: how long after the source stamps its state '
+          'a tick comes (the transport latency and a margin; keep it under the period)',
+          floats=(0.0, 1000.0)),
     Param('sensor_qos', 'sensor_data', "robot: the sources' QoS: 'sensor_data' (best effort, "
           "matches any driver) or 'reliable'", choices=('sensor_data', 'reliable')),
     # robot mode: real-time settings of the control thread, as ros2_control names them
@@ -154,11 +154,16 @@ class RobotIO:
         self.lock = threading.Lock()  # the guard: the control thread and the e-stop services
         self.missed = 0  # ticks skipped because the one before ran past their instant
         sensor = qos_profile_sensor_data if p.sensor_qos == 'sensor_data' else qos_profile(10)
-        self.entities: list[Any] = []
+        # the sources live on a helper node that no executor spins: the control thread takes
+        # their messages itself, between ticks (no executor wake-up, no GIL hand-over per message)
+        self.helper = helper_node(node, 'robot')
+        self.sources: list[tuple[Any, Callable[[Any], None]]] = []
         for name, source in spec.sources.items():
             cls, type_name, convert = SOURCE_TYPES[source.type]
-            self.entities.append(graph.watch(node.create_subscription(
-                cls, source.topic, self._keeper(name, convert), sensor), type_name))
+            sub = self.helper.create_subscription(cls, source.topic, lambda _: None, sensor)
+            self.sources.append((graph.watch(sub, type_name), self._keeper(name, convert)))
+        self.wake = self.helper.create_guard_condition(lambda: None)
+        self.entities: list[Any] = []
         command = spec.command
         if command.message == 'trajectory':
             pub = node.create_publisher(JointTrajectory, command.topic, qos_profile(1))
@@ -187,11 +192,9 @@ class RobotIO:
     # ----- the lifecycle -----
 
     def activate(self) -> None:
-        """Forget the histories, begin the soft start and start the control thread."""
+        """Forget the histories and start the control thread (it begins the soft start)."""
         self.observer.reset()
         self.last_action = np.zeros_like(self.last_action)
-        with self.lock:
-            self.on_event('info', self.guard.activate(self.now_ns() * 1e-9, self.measured()))
         self.stopping.clear()
         self.thread = threading.Thread(target=self._run, name='control', daemon=True)
         self.thread.start()
@@ -200,6 +203,7 @@ class RobotIO:
         """Stop the control thread and send the safe behaviour's command once."""
         if self.thread is not None:
             self.stopping.set()
+            self.wake.trigger()
             self.thread.join(timeout=max(1.0, 3 * self.period_ns * 1e-9))
             self.thread = None
         with self.lock:
@@ -208,29 +212,47 @@ class RobotIO:
             self.publish(out)
 
     def _run(self) -> None:
-        """Run the control thread: sleep until each tick's instant (ROS time), tick, plan the next."""
+        """Run the control thread: take the sources' messages until each tick's instant, tick."""
         self.settings = realtime.apply(self.rt, self.node.get_logger())
-        clock, period = self.node.get_clock(), self.period_ns
-        due = clock.now().nanoseconds + period
+        clock, period, context = self.node.get_clock(), self.period_ns, self.node.context
+        subs = [sub for sub, _ in self.sources]
         try:
-            while not self.stopping.is_set() and self.node.context.ok():
-                if not clock.sleep_until(Time(nanoseconds=due, clock_type=clock.clock_type),
-                                         self.node.context):
-                    continue  # the time source changed (use_sim_time set): try again
-                if self.stopping.is_set():
-                    break
-                self.tick(due)
-                due += period
-                behind = clock.now().nanoseconds - due
-                if behind > 0:  # this tick ran past the next one's instant: skip, as rcl does
-                    skipped = behind // period + 1
-                    self.missed += skipped
-                    due += skipped * period
-                due = self._phase(due)
-        except (NotInitializedException, ExternalShutdownException):
-            pass  # the context shut down under the sleep: the node is closing
+            with compat.holding(*subs, self.wake, context):
+                wait_set = compat.wait_set(context, len(subs), 1)
+                takers = [(compat.taker(sub), keep) for sub, keep in self.sources]
+                self._take(takers)  # the newest state first: the soft start may begin there
+                now = clock.now().nanoseconds
+                with self.lock:
+                    event = self.guard.activate(now * 1e-9, self.measured())
+                self.on_event('info', event)
+                due = now + period
+                while not self.stopping.is_set() and context.ok():
+                    now = clock.now().nanoseconds
+                    if now < due:  # wait for messages or the instant (sim time: re-check often)
+                        compat.clear_and_add(wait_set, subs, [self.wake])
+                        wait_set.wait(min(due - now, period // 4) if clock.ros_time_is_active
+                                      else due - now)
+                        self._take(takers)
+                        continue
+                    self.tick(due)
+                    due += period
+                    behind = clock.now().nanoseconds - due
+                    if behind > 0:  # this tick ran past the next one's instant: skip, as rcl
+                        skipped = behind // period + 1
+                        self.missed += skipped
+                        due += skipped * period
+                    due = self._phase(due)
+        except Exception as e:  # noqa: B902 - a shut-down context, or a bug said once
+            if not self.stopping.is_set() and context.ok():
+                self.node.get_logger().error(f'control thread stopped: {e!r}')
         finally:
             realtime.restore(self.rt)
+
+    def _take(self, takers: list[tuple[Callable[[], Any], Callable[[Any], None]]]) -> None:
+        """Keep every message waiting on the sources (the newest of each wins)."""
+        for take, keep in takers:
+            while (taken := take()) is not None:
+                keep(taken[0])
 
     def _phase(self, due: int) -> int:
         """Move the next tick towards ``tick_offset_ms`` after the first source's stamp."""
@@ -245,6 +267,7 @@ class RobotIO:
     def close(self) -> None:
         """Deactivate and destroy every entity this interface created."""
         self.deactivate()
+        self.helper.destroy_node()
         for entity in self.entities:
             for destroy in ('destroy_subscription', 'destroy_publisher', 'destroy_service'):
                 try:
@@ -292,8 +315,10 @@ class RobotIO:
         self.problem = problem
         if out is not None:
             self.publish(out)
-        self.tick_pub.publish(Float64MultiArray(data=[float(scheduled), float(started),
-                                                      float(self.now_ns())]))
+        lead = self.watch.latest.get(self.lead) if self.lead else None
+        self.tick_pub.publish(Float64MultiArray(data=[
+            float(scheduled), float(started), float(self.now_ns()),
+            float(lead.stamp_ns) if lead is not None else float('nan')]))
         self.ticks += 1
         self.safe_ticks += problem is not None
         if event:
