@@ -170,8 +170,8 @@ FOUR_JOINTS = BAD_SPEC.replace('scale: 0}', '}').replace(
     'joints: [thigh_joint, leg_joint, foot_joint], message', 'joints: [thigh_joint, leg_joint, '
     'foot_joint, rootx], message').replace('[0, 0, 0]', '[0, 0, 0, 0]').replace(
     '[-1, -1, -1]', '[-1, -1, -1, -1]').replace('[1, 1, 1]', '[1, 1, 1, 1]')
-UNKNOWN_TERM = BAD_SPEC.replace('scale: 0}', '}').replace('term: joint_velocity',
-                                                         'term: joint_jerk')
+UNKNOWN_TERM = BAD_SPEC.replace('scale: 0}', '}').replace(
+    'term: joint_velocity', 'term: joint_jerk')
 
 
 @pytest.mark.parametrize('params, fault', [

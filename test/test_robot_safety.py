@@ -1,4 +1,4 @@
-"""The command path's guards without ROS: watchdog, soft start, rate limit, safe behaviour, e-stop."""
+"""The command guards without ROS: watchdog, soft start, rate limit, safe behaviour, e-stop."""
 
 from __future__ import annotations
 
