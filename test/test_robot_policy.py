@@ -62,9 +62,21 @@ def change(probe: Probe, transition: int) -> bool:
                       ChangeState.Request(transition=Transition(id=transition))).success
 
 
-def state(probe: Probe) -> int:
-    """Return policy_node's lifecycle state id."""
-    return probe.call(GetState, '/policy_node/get_state', GetState.Request()).current_state.id
+def state(probe: Probe, tries: int = 1) -> int:
+    """
+    Return policy_node's lifecycle state id.
+
+    With ``tries`` > 1 an unanswered call is asked again: the first call to a service that has
+    just appeared can lose its response while DDS is still matching the response's reader.
+    """
+    for left in range(tries - 1, -1, -1):
+        try:
+            return probe.call(GetState, '/policy_node/get_state', GetState.Request(),
+                              timeout=30.0 if not left else 60.0).current_state.id
+        except AssertionError:
+            if not left:
+                raise
+    raise AssertionError('unreachable')
 
 
 def logged(logs: list, pattern: str) -> list[str]:
@@ -80,7 +92,7 @@ def test_lifecycle_watchdog_and_estop_over_dds(install, domain, probe, procs, tm
     params = {'interface': 'robot', 'robot': 'hopper', 'autostart': False,
               'safe_behaviour': 'default_pose', 'max_age_ms': 40.0, 'soft_start_s': 0.2}
     procs.append(Process(install, 'policy_node', params, domain, tmp_path))
-    assert state(probe) == State.PRIMARY_STATE_UNCONFIGURED
+    assert state(probe, tries=3) == State.PRIMARY_STATE_UNCONFIGURED
     assert change(probe, Transition.TRANSITION_CONFIGURE)
     assert state(probe) == State.PRIMARY_STATE_INACTIVE
     assert not commands  # configured, not active: nothing goes out
@@ -160,7 +172,7 @@ observation:
   - {term: joint_position, source: joints, joints: [rootz, rooty, thigh_joint, leg_joint,
      foot_joint], scale: 0}
   - {term: joint_velocity, source: joints, joints: [rootx, rootz, rooty, thigh_joint, leg_joint,
-     foot_joint]}
+     foot_joint], clip: [-10, 10]}
 command: {joints: [thigh_joint, leg_joint, foot_joint], message: forward, topic: commands,
           scale: 1.0, default_pose: [0, 0, 0], lower: [-1, -1, -1], upper: [1, 1, 1]}
 """
@@ -191,6 +203,6 @@ def test_bad_start_up_input_fails_configure_and_the_node_stays_unconfigured(
     procs.append(node)
     probe.wait_for(lambda: logged(logs, 'configure failed'), 60, 'the configure failure')
     assert fault in logged(logs, 'configure failed')[0]
-    assert state(probe) == State.PRIMARY_STATE_UNCONFIGURED
+    assert state(probe, tries=3) == State.PRIMARY_STATE_UNCONFIGURED
     assert node.alive() and 'Traceback' not in node.output()
     assert probe.node.count_publishers('commands') == 0

@@ -111,10 +111,15 @@ def spec_for(robot: str, host: PolicyHost) -> RobotSpec:
     if spec is None:
         raise InputError(f'robot: checkpoint {host.path} carries no interface spec; name one '
                          '(-p robot:=<name in config/robots or a path>)')
-    if trained is not None and spec.to_dict()['observation'] != trained.to_dict()['observation']:
+    if trained is not None and _terms(spec) != _terms(trained):
         raise InputError(f'robot={robot!r}: its observation terms differ from those the policy '
                          f'was trained with (checkpoint {host.path}, robot {trained.name!r})')
     return spec
+
+
+def _terms(spec: RobotSpec) -> list[dict[str, Any]]:
+    """Return the observation terms as the spec writes them, less their sources' names."""
+    return [{k: v for k, v in t.to_dict().items() if k != 'source'} for t in spec.observation]
 
 
 class RobotIO:
