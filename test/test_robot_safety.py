@@ -80,6 +80,7 @@ def test_a_problem_enters_the_safe_behaviour_at_once_and_fresh_input_leaves_it(s
     assert 'foot' in g.tick(None, "joint 'foot' missing", 2 * PERIOD)[1]
     out, event = g.tick(np.array([0.9, 0.9]), None, 3 * PERIOD)
     assert event is not None and 'fresh again' in event and g.state == 'running'
+    assert "joint 'foot' missing" in event  # names the problem that ended
     np.testing.assert_allclose(out, [0.9, 0.9])
 
 

@@ -133,9 +133,8 @@ class CommandGuard:
                 event = f'safe behaviour ({self.safe}): {self.reason}'
             return self._safe_output(), event
         if self.state == SAFE:  # fresh input again: back through a soft start
-            start = self.last if self.last is not None else self.default_pose
-            self._soft_start(start, now_s)
-            event = f'input fresh again: soft start from the last command ({self.reason} ended)'
+            event = f'input fresh again ({self.reason}: over): soft start from the last command'
+            self._soft_start(self.last if self.last is not None else self.default_pose, now_s)
         target = np.clip(np.asarray(proposed, float), self.lower, self.upper)
         if self.state == SOFT_START:
             alpha = 1.0 if self.soft_start_s == 0 else min(1.0, (now_s - self.t0) /
