@@ -10,6 +10,7 @@ configure with the node left unconfigured.
 
 from __future__ import annotations
 
+import math
 import re
 import threading
 
@@ -20,6 +21,8 @@ import numpy as np
 import pytest
 from rcl_interfaces.msg import Log
 import rclpy.qos
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from sspg_ros.ros.qos import STATS_QOS
 from std_msgs.msg import Bool, Float64MultiArray
@@ -42,6 +45,7 @@ class FakeRobot:
         self.probe, self.joints, self.publishing = probe, joints, threading.Event()
         self.pub = probe.node.create_publisher(JointState, 'joint_states', 10)
         self.last_stamp_ns = 0
+        self.nan_joint = ''  # a joint whose position goes out as NaN
         probe.node.create_timer(0.004, self.publish)
 
     def publish(self) -> None:
@@ -49,7 +53,9 @@ class FakeRobot:
         if not self.publishing.is_set():
             return
         now = self.probe.node.get_clock().now()
-        msg = JointState(name=list(self.joints), position=[POSITION[j] for j in self.joints],
+        msg = JointState(name=list(self.joints),
+                         position=[math.nan if j == self.nan_joint else POSITION[j]
+                                   for j in self.joints],
                          velocity=[0.0] * len(self.joints), effort=[0.0] * len(self.joints))
         msg.header.stamp = now.to_msg()
         self.pub.publish(msg)
@@ -146,8 +152,8 @@ def test_lifecycle_watchdog_and_estop_over_dds(install, domain, probe, procs, tm
     assert 'Traceback' not in procs[0].output()
 
 
-def test_a_missing_joint_is_named_and_holds_the_safe_behaviour(install, domain, probe, procs,
-                                                               tmp_path):
+def test_a_missing_joint_or_a_nan_is_named_and_holds_the_safe_behaviour(install, domain, probe,
+                                                                        procs, tmp_path):
     robot = FakeRobot(probe, tuple(j for j in JOINTS if j != 'foot_joint'))
     logs = probe.subscribe(Log, '/rosout', ROSOUT)
     commands = probe.subscribe(Float64MultiArray, 'commands', DEPTH)
@@ -160,6 +166,15 @@ def test_a_missing_joint_is_named_and_holds_the_safe_behaviour(install, domain, 
                    'the missing joint named')
     probe.wait_for(lambda: len(commands) > 10, 30, 'safe commands')
     assert all(np.allclose(c.data, 0.0) for c in list(commands))
+    # every joint, one of them NaN: a problem of its own, still the safe behaviour
+    robot.joints, robot.nan_joint = JOINTS, 'leg_joint'
+    probe.wait_for(lambda: logged(logs, 'safe behaviour.*leg_joint.*(non-finite|nan)'), 30,
+                   'the non-finite joint named')
+    n = len(commands)
+    probe.wait_for(lambda: len(commands) > n + 10, 30, 'safe commands')
+    assert all(np.allclose(c.data, 0.0) for c in list(commands)[n:])
+    robot.nan_joint = ''  # and fresh, finite input leaves it
+    probe.wait_for(lambda: logged(logs, 'fresh again'), 30, 'the recovery')
 
 
 BAD_SPEC = """
@@ -206,3 +221,47 @@ def test_bad_start_up_input_fails_configure_and_the_node_stays_unconfigured(
     assert state(probe, tries=3) == State.PRIMARY_STATE_UNCONFIGURED
     assert node.alive() and 'Traceback' not in node.output()
     assert probe.node.count_publishers('commands') == 0
+
+
+def test_with_use_sim_time_the_ticks_follow_clock(install, domain, probe, procs, tmp_path):
+    # the probe is the simulator: /clock from 1000 s on, 4 ms a message, and the joint states
+    # stamped with it; the node's ticks must be scheduled in that time, not the wall clock's
+    clock_pub = probe.node.create_publisher(Clock, '/clock', 10)
+    state_pub = probe.node.create_publisher(JointState, 'joint_states', 10)
+    sim_ns = [1000 * 10**9]
+
+    def step() -> None:
+        sim_ns[0] += 4_000_000
+        stamp = Time(nanoseconds=sim_ns[0]).to_msg()
+        clock_pub.publish(Clock(clock=stamp))
+        msg = JointState(name=list(JOINTS), position=[POSITION[j] for j in JOINTS],
+                         velocity=[0.0] * len(JOINTS), effort=[0.0] * len(JOINTS))
+        msg.header.stamp = stamp
+        state_pub.publish(msg)
+
+    probe.node.create_timer(0.004, step)
+    ticks = probe.subscribe(Float64MultiArray, '/policy_node/tick', STATS_QOS)
+    commands = probe.subscribe(Float64MultiArray, 'commands', DEPTH)
+    procs.append(Process(install, 'policy_node', {'interface': 'robot', 'robot': 'hopper',
+                                                  'use_sim_time': True}, domain, tmp_path))
+    probe.wait_for(lambda: len(ticks) > 50 and len(commands) > 50, 60, 'ticks on sim time')
+    first, last = list(ticks)[5], list(ticks)[-1]
+    now = sim_ns[0]
+    for t in (first, last):  # scheduled, started, published, the state's stamp: all sim time
+        assert all(1000e9 <= v <= now + 1e9 for v in t.data), t.data
+    # 125 Hz of sim time: the scheduled instants step by 8 ms (the phase lock moves them by at
+    # most an eighth of that)
+    steps = np.diff([t.data[0] for t in list(ticks)[5:]])
+    assert np.all(steps >= 7e6 - 1) and np.median(steps) == pytest.approx(8e6, abs=1e6)
+
+
+def test_a_best_effort_driver_against_reliable_sources_is_reported(install, domain, probe,
+                                                                   procs, tmp_path):
+    # sensor_qos:=reliable cannot hear a best-effort driver: said on /rosout, never in silence
+    logs = probe.subscribe(Log, '/rosout', ROSOUT)
+    probe.node.create_publisher(JointState, 'joint_states', rclpy.qos.qos_profile_sensor_data)
+    procs.append(Process(install, 'policy_node', {'interface': 'robot', 'robot': 'hopper',
+                                                  'sensor_qos': 'reliable'}, domain, tmp_path))
+    probe.wait_for(lambda: logged(logs, "joint_states'.*incompatible QoS"), 60,
+                   'the incompatible driver reported')
+    assert 'probe' in logged(logs, 'incompatible QoS')[0]  # names the publisher's node
