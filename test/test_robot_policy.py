@@ -11,6 +11,7 @@ configure with the node left unconfigured.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 import re
 import threading
 
@@ -24,9 +25,11 @@ import rclpy.qos
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from sspg_ros.nodes.policy_node import INTERFACE, PARAMS
 from sspg_ros.ros.qos import STATS_QOS
 from std_msgs.msg import Bool, Float64MultiArray
 from std_srvs.srv import Trigger
+import yaml
 
 # Hopper-v5 at its reset pose, in an order of the robot's own (not the model's)
 JOINTS = ('foot_joint', 'rootz', 'thigh_joint', 'rootx', 'leg_joint', 'rooty')
@@ -265,3 +268,16 @@ def test_a_best_effort_driver_against_reliable_sources_is_reported(install, doma
     probe.wait_for(lambda: logged(logs, "joint_states'.*incompatible QoS"), 60,
                    'the incompatible driver reported')
     assert 'probe' in logged(logs, 'incompatible QoS')[0]  # names the publisher's node
+
+
+def test_the_robot_parameter_file_names_every_robot_parameter_with_its_default() -> None:
+    path = Path(__file__).resolve().parents[1] / 'config' / 'policy_node_robot.yaml'
+    given = yaml.safe_load(path.read_text())['/**']['ros__parameters']
+    table = {p.name: p for p in (INTERFACE, *PARAMS)}
+    assert set(given) <= set(table), set(given) - set(table)
+    robot = {p.name for p in PARAMS if p.text.startswith('robot') or p.name in (
+        'cpu_affinity', 'thread_priority', 'lock_memory', 'gc')}
+    assert robot <= set(given), robot - set(given)  # every robot-mode parameter is there
+    for name, value in given.items():
+        if name != 'interface':
+            assert value == table[name].default, name  # the file shows the defaults
