@@ -126,3 +126,20 @@ def test_bad_guard_settings_are_refused_naming_them() -> None:
         guard(safe='freeze')
     with pytest.raises(InputError, match='soft_start_s'):
         guard(soft_start_s=-1.0)
+
+
+def test_the_estop_outlives_deactivation_and_activation() -> None:
+    g = guard(soft_start_s=0.0, safe='default_pose')
+    g.activate(0.0)
+    g.tick(np.array([0.8, 0.8]), None, 0.0)
+    g.estop('test')
+    g.deactivate()
+    assert 'latched' in g.activate(1.0)  # activation does not release it
+    np.testing.assert_allclose(g.tick(np.array([0.8, 0.8]), None, 1.0)[0], [0.5, -0.5])
+    g.deactivate()
+    assert g.reset_estop(2.0) == 'emergency stop reset'  # reset while inactive
+    g.activate(3.0)
+    np.testing.assert_allclose(g.tick(np.array([0.8, 0.8]), None, 3.0)[0], [0.8, 0.8])
+    g.deactivate()
+    assert g.estop('while inactive') is not None  # latched even when not acting
+    assert 'latched' in g.activate(4.0)

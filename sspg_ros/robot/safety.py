@@ -19,7 +19,8 @@ docs/robots.md ("Safety") describes them for a user.
   ``hold`` repeats the last command sent, ``default_pose`` goes to the default pose (at the rate
   limit), ``stop`` sends nothing; fresh input leaves it by itself, through a soft start from the
   last command;
-- **emergency stop**: latched (the safe behaviour, whatever the input) until ``reset_estop``.
+- **emergency stop**: latched (the safe behaviour, whatever the input) until ``reset_estop``,
+  also across a deactivation and the next activation (and latched even while inactive).
 
 Each call returns the output (None: send nothing) and an event line when the state changed, for
 the node to log once and report on ``/diagnostics``.
@@ -91,32 +92,41 @@ class CommandGuard:
         self.start: np.ndarray = self.default_pose
         self.t0 = 0.0
         self.reason = ''  # why the guard is in the safe behaviour or e-stopped
+        self.latched = False  # the e-stop: set by estop, kept across deactivation, reset only
 
     def activate(self, now_s: float, measured: np.ndarray | None = None) -> str:
         """Begin a soft start from ``measured`` (None: the default pose); return the event."""
+        if self.latched:  # an e-stop outlives a deactivation: only ~/estop_reset ends it
+            self.state = ESTOP
+            return f'active under a latched emergency stop ({self.reason}): {self.safe} until ' \
+                   '~/estop_reset'
         start = self.default_pose if measured is None else np.asarray(measured, float)
         self._soft_start(np.clip(start, self.lower, self.upper), now_s)
         return f'active: soft start over {self.soft_start_s:g} s'
 
     def deactivate(self) -> np.ndarray | None:
         """Stop acting; return the safe behaviour's command to send once (None: nothing)."""
-        out = self._safe_output()
+        out = self._safe_output() if self.state != INACTIVE else None
         self.state = INACTIVE
         return out
 
     def estop(self, reason: str) -> str | None:
         """Latch the emergency stop; return the event (None if it was latched already)."""
-        if self.state == ESTOP:
+        if self.latched:
             return None
-        self.state, self.reason = ESTOP, reason
+        self.latched, self.reason = True, reason
+        if self.state != INACTIVE:
+            self.state = ESTOP
         return f'emergency stop ({reason}): {self.safe} until ~/estop_reset'
 
     def reset_estop(self, now_s: float, measured: np.ndarray | None = None) -> str | None:
         """Release a latched e-stop through a soft start; return the event (None: not latched)."""
-        if self.state != ESTOP:
+        if not self.latched:
             return None
+        self.latched = False
+        if self.state == INACTIVE:  # the next activation soft-starts as usual
+            return 'emergency stop reset'
         start = self.last if self.last is not None else measured
-        self.state = INACTIVE
         self.activate(now_s, start)
         return 'emergency stop reset: soft start'
 
