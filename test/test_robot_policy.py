@@ -15,6 +15,7 @@ from pathlib import Path
 import re
 import threading
 
+from diagnostic_msgs.msg import DiagnosticArray
 from harness import Probe, Process
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
@@ -98,6 +99,7 @@ def test_lifecycle_watchdog_and_estop_over_dds(install, domain, probe, procs, tm
     commands = probe.subscribe(Float64MultiArray, 'commands', DEPTH)
     ticks = probe.subscribe(Float64MultiArray, '/policy_node/tick', STATS_QOS)
     logs = probe.subscribe(Log, '/rosout', ROSOUT)
+    diags = probe.subscribe(DiagnosticArray, '/diagnostics', DEPTH)
     params = {'interface': 'robot', 'robot': 'hopper', 'autostart': False,
               'safe_behaviour': 'default_pose', 'max_age_ms': 40.0, 'soft_start_s': 0.2}
     procs.append(Process(install, 'policy_node', params, domain, tmp_path))
@@ -150,6 +152,19 @@ def test_lifecycle_watchdog_and_estop_over_dds(install, domain, probe, procs, tm
     assert change(probe, Transition.TRANSITION_CLEANUP)
     assert state(probe) == State.PRIMARY_STATE_UNCONFIGURED
     assert len(ticks) == n  # no tick since the deactivation answered
+    # the node lives on unconfigured (its 1 Hz diagnostics say so), and configures again
+
+    def unconfigured() -> bool:
+        return any(st.name == 'policy_node: policy' and st.message.startswith('unconfigured')
+                   for d in list(diags) for st in d.status)
+
+    probe.wait_for(unconfigured, 30, "diagnostics saying 'unconfigured'")
+    assert change(probe, Transition.TRANSITION_CONFIGURE)
+    assert change(probe, Transition.TRANSITION_ACTIVATE)
+    n = len(commands)
+    probe.wait_for(lambda: len(commands) > n + 20, 30, 'commands after a second activation')
+    assert change(probe, Transition.TRANSITION_DEACTIVATE)
+    assert change(probe, Transition.TRANSITION_CLEANUP)
     assert change(probe, Transition.TRANSITION_UNCONFIGURED_SHUTDOWN)
     assert state(probe) == State.PRIMARY_STATE_FINALIZED
     assert 'Traceback' not in procs[0].output()

@@ -3,16 +3,16 @@ policy_node: serial Markov chain reasoning from a robot's or a simulator's state
 
 ``ros2 run sspg_ros policy_node --ros-args -p max_steps:=4``. A managed (lifecycle) node:
 configure loads and validates the checkpoint and the interface, activate starts acting, deactivate
-stops (robot mode: into the safe behaviour), cleanup and shutdown release; ``autostart`` (default
-true) configures and activates at start-up. Two interfaces:
+stops (robot mode: into the safe behaviour), cleanup and shutdown release; ``autostart``
+(default true) configures and activates at start-up. Two interfaces:
 
 - ``interface:=vector`` (the default, for the simulator and training): each ``observation`` record
   is answered by one ``action`` (``sspg_ros.ros.vector_io``); a pixel checkpoint pairs camera
   frames from ``image`` with the records.
 - ``interface:=robot``: ``JointState``/``Imu``/``Odometry``/``Twist`` in, commands in the robot's
-  units out, on a timer at ``control_rate_hz`` with a watchdog, soft start, rate limit and e-stop
-  (``sspg_ros.ros.robot_io``, docs/robots.md). A bad start-up parameter fails configure: the node
-  stays unconfigured and says why, instead of driving a robot on a default.
+  units out, on a control thread at ``control_rate_hz`` with a watchdog, soft start, rate limit
+  and e-stop (``sspg_ros.ros.robot_io``, docs/robots.md). A bad start-up parameter fails
+  configure: the node stays unconfigured and says why, instead of driving a robot on a default.
 
 The action memory persists across ticks and episodes (spec §4.1); ``~/reset`` re-draws it. The
 reasoning budget (``psrf_threshold``, ``max_steps``, ``min_steps``, ``num_chains``,
@@ -122,7 +122,7 @@ class PolicyNode(LifecycleNode):
         try:
             self.io = self._configure()
         except SspgError as e:
-            self.configure_error = str(e)
+            self.configure_error, self.host = str(e), None  # diagnostics: unconfigured
             self.get_logger().error(f'configure failed, the node stays unconfigured: {e}')
             return FAILURE
         return SUCCESS
@@ -150,7 +150,7 @@ class PolicyNode(LifecycleNode):
         return RobotIO(self, host, spec, self.graph, p, self.on_event)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Start acting (robot mode: the real-time settings, the soft start, the timer)."""
+        """Start acting (robot mode: the control thread, its real-time settings, soft start)."""
         self.io.activate()
         return super().on_activate(state)
 

@@ -57,12 +57,20 @@ class SourceWatch:
         self.latest[name] = sample
 
     def problems(self, now_ns: int) -> list[str]:
-        """Return one line per source that has sent nothing or is older than ``max_age_ns``."""
+        """
+        Return one line per source that has sent nothing or is older than ``max_age_ns``.
+
+        A stamp more than ``max_age_ns`` ahead of ``now_ns`` is a problem too: a clock that
+        disagrees with the node's would otherwise never let the source go stale.
+        """
         out = []
         for name, sample in self.latest.items():
             where = f"source '{name}' ({self.topics[name]})"
             if sample is None:
                 out.append(f'{where}: nothing received')
+            elif sample.stamp_ns - now_ns > self.max_age_ns:
+                ahead = (sample.stamp_ns - now_ns) * 1e-6
+                out.append(f"{where}: stamped {ahead:.1f} ms ahead of this node's clock")
             elif now_ns - sample.stamp_ns > self.max_age_ns:
                 age = (now_ns - sample.stamp_ns) * 1e-6
                 out.append(f'{where}: {age:.1f} ms old (max_age_ms {self.max_age_ns * 1e-6:g})')
@@ -78,9 +86,19 @@ class CommandGuard:
     """Soft start, rate limit, limits, safe behaviour and e-stop; see the module docstring."""
 
     def __init__(self, default_pose: np.ndarray, lower: np.ndarray, upper: np.ndarray, *,
-                 safe: str = 'hold', soft_start_s: float = 1.0, rate_limit: float = 0.0) -> None:
+                 safe: str = 'hold', soft_start_s: float = 1.0, rate_limit: float = 0.0,
+                 position: bool = True) -> None:
+        """
+        Guard commands within ``lower``/``upper``.
+
+        With ``position`` false (a velocity or effort interface), ``hold`` and ``stop`` would
+        leave the last velocity or torque applied (a forward controller keeps its last command):
+        the safe behaviour is then the default pose (``safe`` becomes 'default_pose').
+        """
         if safe not in SAFE_BEHAVIOURS:
             raise InputError(f'safe_behaviour={safe!r}: expected one of {list(SAFE_BEHAVIOURS)}')
+        if not position:
+            safe = 'default_pose'
         if soft_start_s < 0 or rate_limit < 0:
             raise InputError(f'soft_start_s={soft_start_s}, rate_limit={rate_limit}: must be '
                              '>= 0')
@@ -102,6 +120,9 @@ class CommandGuard:
                    '~/estop_reset'
         start = self.default_pose if measured is None else np.asarray(measured, float)
         self._soft_start(np.clip(start, self.lower, self.upper), now_s)
+        # the rate limit starts from the measured pose; a command of an earlier activation is
+        # not where the robot is now
+        self.last = self.start.copy() if measured is not None else None
         return f'active: soft start over {self.soft_start_s:g} s'
 
     def deactivate(self) -> np.ndarray | None:
@@ -130,9 +151,14 @@ class CommandGuard:
         self.activate(now_s, start)
         return 'emergency stop reset: soft start'
 
-    def tick(self, proposed: np.ndarray | None, problem: str | None,
-             now_s: float) -> tuple[np.ndarray | None, str | None]:
-        """Return this tick's command (None: send nothing) and the event, if the state changed."""
+    def tick(self, proposed: np.ndarray | None, problem: str | None, now_s: float,
+             measured: np.ndarray | None = None) -> tuple[np.ndarray | None, str | None]:
+        """
+        Return this tick's command (None: send nothing) and the event, if the state changed.
+
+        ``measured`` (the joints' measured pose, if known) is where a soft start out of the safe
+        behaviour begins when no command has been sent yet.
+        """
         if self.state in (INACTIVE, ESTOP):
             return (self._safe_output() if self.state == ESTOP else None), None
         event = None
@@ -144,7 +170,9 @@ class CommandGuard:
             return self._safe_output(), event
         if self.state == SAFE:  # fresh input again: back through a soft start
             event = f'input fresh again ({self.reason}: over): soft start from the last command'
-            self._soft_start(self.last if self.last is not None else self.default_pose, now_s)
+            start = self.last if self.last is not None else (
+                measured if measured is not None else self.default_pose)
+            self._soft_start(np.clip(start, self.lower, self.upper), now_s)
         target = np.clip(np.asarray(proposed, float), self.lower, self.upper)
         if self.state == SOFT_START:
             alpha = 1.0 if self.soft_start_s == 0 else min(1.0, (now_s - self.t0) /

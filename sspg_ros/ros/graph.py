@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from sspg_ros.ros.qos import qos_mismatch
 
@@ -33,11 +34,18 @@ class GraphWatch:
         self.watched.append((entity, type_name, not hasattr(entity, 'publish')))
         return entity
 
+    def unwatch(self, *entities: Any) -> None:
+        """Stop watching these entities (before they are destroyed)."""
+        self.watched = [w for w in self.watched if not any(w[0] is e for e in entities)]
+
     def check(self) -> None:
         """Look at the graph once; log the problems that are new."""
         node, foreign, problems = self.node, {}, []
         for entity, type_name, is_sub in self.watched:
-            topic = entity.topic_name
+            try:
+                topic = entity.topic_name
+            except InvalidHandle:  # destroyed without unwatch: nothing to say of it
+                continue
             others = (node.get_publishers_info_by_topic(topic) if is_sub
                       else node.get_subscriptions_info_by_topic(topic))
             side = 'publisher' if is_sub else 'subscription'

@@ -134,6 +134,7 @@ class RobotIO:
         if problem:
             raise InputError(f'robot={spec.name!r}: {problem}')
         self.node, self.host, self.spec, self.on_event = node, host, spec, on_event
+        self.graph = graph
         self.low = np.asarray(actor_spec.action_low, float)
         self.high = np.asarray(actor_spec.action_high, float)
         self.observer, self.map = Observer(spec), CommandMap(spec.command)
@@ -141,9 +142,15 @@ class RobotIO:
         self.period_ns = int(round(1e9 / rate))
         self.watch = SourceWatch({n: s.topic for n, s in spec.sources.items()},
                                  int(p.max_age_ms * 1e6))
+        position = spec.command.interface == 'position'
         self.guard = CommandGuard(self.map.default_pose, self.map.lower, self.map.upper,
                                   safe=p.safe_behaviour, soft_start_s=p.soft_start_s,
-                                  rate_limit=p.rate_limit)
+                                  rate_limit=p.rate_limit, position=position)
+        if self.guard.safe != p.safe_behaviour:
+            node.get_logger().warning(
+                f'safe_behaviour={p.safe_behaviour!r} would keep the last '
+                f'{spec.command.interface} command applied ({spec.name}: a '
+                f'{spec.command.interface} interface): the default pose is the safe behaviour')
         self.soft_start_from = p.soft_start_from
         self.rt = realtime.RealtimeSettings.from_params(p.cpu_affinity, p.thread_priority,
                                                         p.lock_memory, p.gc)
@@ -200,8 +207,11 @@ class RobotIO:
         """Forget the histories and start the control thread (it begins the soft start)."""
         self.observer.reset()
         self.last_action = np.zeros_like(self.last_action)
-        self.stopping.clear()
-        self.thread = threading.Thread(target=self._run, name='control', daemon=True)
+        if self.thread is not None and self.thread.is_alive():
+            raise InputError('the control thread of the last activation has not stopped yet')
+        self.stopping = threading.Event()  # this thread's own: an old one never sees it cleared
+        self.thread = threading.Thread(target=self._run, args=(self.stopping,), name='control',
+                                       daemon=True)
         self.thread.start()
 
     def deactivate(self) -> None:
@@ -210,13 +220,14 @@ class RobotIO:
             self.stopping.set()
             self.wake.trigger()
             self.thread.join(timeout=max(1.0, 3 * self.period_ns * 1e-9))
-            self.thread = None
+            if self.thread.is_alive():
+                self.node.get_logger().error('the control thread did not stop within 3 periods')
         with self.lock:
             out = self.guard.deactivate()
-        if out is not None and self.node.context.ok():
-            self.publish(out)
+            if out is not None and self.node.context.ok():
+                self.publish(out)
 
-    def _run(self) -> None:
+    def _run(self, stopping: threading.Event) -> None:
         """Run the control thread: take the sources' messages until each tick's instant, tick."""
         self.settings = realtime.apply(self.rt, self.node.get_logger())
         clock, period, context = self.node.get_clock(), self.period_ns, self.node.context
@@ -228,10 +239,10 @@ class RobotIO:
                 self._take(takers)  # the newest state first: the soft start may begin there
                 now = clock.now().nanoseconds
                 with self.lock:
-                    event = self.guard.activate(now * 1e-9, self.measured())
-                self.on_event('info', event)
+                    event = self.guard.activate(now * 1e-9, self.measured(now))
+                self.on_event('warn' if self.guard.latched else 'info', event)
                 due = now + period
-                while not self.stopping.is_set() and context.ok():
+                while not stopping.is_set() and context.ok():
                     now = clock.now().nanoseconds
                     if now < due:  # wait for messages or the instant (sim time: re-check often)
                         compat.clear_and_add(wait_set, subs, [self.wake])
@@ -239,7 +250,10 @@ class RobotIO:
                                       else due - now)
                         self._take(takers)
                         continue
-                    self.tick(due)
+                    try:
+                        self.tick(due)
+                    except Exception as e:  # noqa: B902 - a failed tick is a problem to guard
+                        self._failed(f'tick failed: {e!r}')
                     due += period
                     behind = clock.now().nanoseconds - due
                     if behind > 0:  # this tick ran past the next one's instant: skip, as rcl
@@ -248,10 +262,24 @@ class RobotIO:
                         due += skipped * period
                     due = self._phase(due)
         except Exception as e:  # noqa: B902 - a shut-down context, or a bug said once
-            if not self.stopping.is_set() and context.ok():
-                self.node.get_logger().error(f'control thread stopped: {e!r}')
+            if not stopping.is_set() and context.ok():
+                self.problem = f'control thread stopped: {e!r}'
+                self.node.get_logger().error(self.problem)
+                self._failed(self.problem)
         finally:
             realtime.restore(self.rt)
+
+    def _failed(self, why: str) -> None:
+        """Put the guard in the safe behaviour for ``why`` and send its command at once."""
+        try:
+            with self.lock:
+                out, event = self.guard.tick(None, why, self.now_ns() * 1e-9)
+                if out is not None:
+                    self.publish(out)
+            if event:
+                self.on_event('warn', event)
+        except Exception:  # noqa: B902 - the context is going: nothing more can be sent
+            pass
 
     def _take(self, takers: list[tuple[Callable[[], Any], Callable[[Any], None]]]) -> None:
         """Keep every message waiting on the sources (the newest of each wins)."""
@@ -272,6 +300,7 @@ class RobotIO:
     def close(self) -> None:
         """Deactivate and destroy every entity this interface created."""
         self.deactivate()
+        self.graph.unwatch(self.command_pub, *(sub for sub, _ in self.sources))
         self.helper.destroy_node()
         for entity in self.entities:
             for destroy in ('destroy_subscription', 'destroy_publisher', 'destroy_service'):
@@ -281,16 +310,22 @@ class RobotIO:
                 except (TypeError, AttributeError):
                     continue
 
-    def measured(self) -> np.ndarray | None:
-        """Return the command joints' measured positions (a position interface), else None."""
+    def measured(self, now_ns: int) -> np.ndarray | None:
+        """
+        Return the command joints' measured positions (a position interface), else None.
+
+        Only from a fresh sample (``max_age_ms``) whose values are all finite.
+        """
         if self.soft_start_from == 'default_pose' or (
                 self.soft_start_from == 'auto' and self.spec.command.interface != 'position'):
             return None
         for sample in self.watch.latest.values():
-            if isinstance(sample, JointSample) and len(sample.position) == len(sample.name):
+            if isinstance(sample, JointSample) and len(sample.position) == len(sample.name) \
+                    and 0 <= now_ns - sample.stamp_ns <= self.watch.max_age_ns:
                 where = dict(zip(sample.name, sample.position))
                 if all(j in where for j in self.map.joints):
-                    return np.array([where[j] for j in self.map.joints])
+                    pose = np.array([where[j] for j in self.map.joints], float)
+                    return pose if np.isfinite(pose).all() else None
         return None
 
     # ----- the control path -----
@@ -315,11 +350,12 @@ class RobotIO:
                 proposed = self.map(self.last_action, self.low, self.high)
             else:
                 problem = 'the policy gave no finite action'
-        with self.lock:
-            out, event = self.guard.tick(proposed, problem, started * 1e-9)
+        with self.lock:  # the e-stop cannot slip between the guard's answer and its publication
+            out, event = self.guard.tick(proposed, problem, started * 1e-9,
+                                         self.measured(started))
+            if out is not None:
+                self.publish(out)
         self.problem = problem
-        if out is not None:
-            self.publish(out)
         lead = self.watch.latest.get(self.lead) if self.lead else None
         self.tick_pub.publish(Float64MultiArray(data=[
             float(scheduled), float(started), float(self.now_ns()),
@@ -334,8 +370,11 @@ class RobotIO:
         """Send one command in the controller's joint order."""
         values = [float(x) for x in command]
         if self.spec.command.message == 'trajectory':
-            point = JointTrajectoryPoint(positions=values, time_from_start=Duration(
-                sec=0, nanosec=self.period_ns))
+            sec, nanosec = divmod(self.period_ns, 10**9)
+            point = JointTrajectoryPoint(time_from_start=Duration(sec=sec, nanosec=nanosec))
+            # the field of the controller's command interface
+            field = {'position': 'positions', 'velocity': 'velocities', 'effort': 'effort'}
+            setattr(point, field[self.spec.command.interface], values)
             msg = JointTrajectory(joint_names=list(self.map.joints), points=[point])
             self.command_pub.publish(msg)
         else:
@@ -353,11 +392,11 @@ class RobotIO:
         with self.lock:
             event = self.guard.estop(reason)
             out = self.guard.tick(None, None, self.now_ns() * 1e-9)[0] if event else None
+            if out is not None:
+                self.publish(out)
         if event is None:
             return 'emergency stop already latched'
         self.on_event('warn', event)
-        if out is not None:
-            self.publish(out)
         return event
 
     def _on_estop(self, request: Trigger.Request, response: Trigger.Response) -> Any:
@@ -368,7 +407,8 @@ class RobotIO:
     def _on_estop_reset(self, request: Trigger.Request, response: Trigger.Response) -> Any:
         """``~/estop_reset``: release a latched e-stop through a soft start."""
         with self.lock:
-            event = self.guard.reset_estop(self.now_ns() * 1e-9, self.measured())
+            now = self.now_ns()
+            event = self.guard.reset_estop(now * 1e-9, self.measured(now))
         response.success = event is not None
         response.message = event or 'no emergency stop latched'
         if event:

@@ -36,6 +36,7 @@ class VectorIO:
                  stats_pub: Any) -> None:
         """Create the action publisher, the control-path subscription and the image one."""
         self.node, self.host, self.stats_pub, self.active = node, host, stats_pub, False
+        self.graph = graph
         qos = QoSOverridingOptions.with_default_policies()
         self.action_pub = graph.watch(node.create_publisher(
             Float64MultiArray, 'action', CONTROL_QOS, qos_overriding_options=qos), ARRAY)
@@ -59,6 +60,7 @@ class VectorIO:
     def close(self) -> None:
         """Stop the control thread and destroy the entities."""
         self.active = False
+        self.graph.unwatch(self.action_pub, self.observations.sub, self.image_sub)
         self.observations.close()
         self.node.destroy_subscription(self.image_sub)
         self.node.destroy_publisher(self.action_pub)
