@@ -136,6 +136,9 @@ class PolicyHost:
         self.load_requests = self.loaded_request = 0  # the newest load request wins
         self.environment: dict | None = None  # the simulator's task record, once it comes
         self.pairing: str | None = None  # why the policy cannot drive the simulator, if so
+        # why a loaded policy may not be replaced (a robot's: its interface spec was checked
+        # against this policy at configure), or '' (swaps allowed)
+        self.swaps_refused = ''
 
     # ----- checkpoints -----
 
@@ -146,6 +149,9 @@ class PolicyHost:
         Return why it was refused, or None (loaded, or superseded by a newer request). Safe to
         call from any thread while decisions go on: the swap takes the lock between two.
         """
+        if self.swaps_refused and self.actor is not None:  # robot mode: only through configure
+            self.log.error(f'{path or "the default"}: not swapped in: {self.swaps_refused}')
+            return self.swaps_refused
         path = path or str(default_checkpoint())
         with self.lock:
             self.load_requests += 1

@@ -159,10 +159,20 @@ def test_lifecycle_watchdog_and_estop_over_dds(install, domain, probe, procs, tm
                    for d in list(diags) for st in d.status)
 
     probe.wait_for(unconfigured, 30, "diagnostics saying 'unconfigured'")
+    # an e-stop latched while unconfigured holds through configure and activate
+    assert probe.call(Trigger, '/policy_node/estop', Trigger.Request()).success
     assert change(probe, Transition.TRANSITION_CONFIGURE)
     assert change(probe, Transition.TRANSITION_ACTIVATE)
     n = len(commands)
-    probe.wait_for(lambda: len(commands) > n + 20, 30, 'commands after a second activation')
+    probe.wait_for(lambda: len(commands) > n + 20, 30, 'commands under the latched e-stop')
+    assert all(np.allclose(c.data, 0.0) for c in list(commands)[n:])
+    assert probe.call(Trigger, '/policy_node/estop_reset', Trigger.Request()).success
+    n = len(commands)
+    probe.wait_for(lambda: len(commands) > n + 40, 30, 'commands after a second activation')
+    assert any(np.abs(c.data).max() > 1e-6 for c in list(commands)[-10:])
+    # a checkpoint swap while configured is refused in robot mode (configure checks the spec)
+    reload = probe.call(Trigger, '/policy_node/reload', Trigger.Request())
+    assert not reload.success and 'unconfigured' in reload.message
     assert change(probe, Transition.TRANSITION_DEACTIVATE)
     assert change(probe, Transition.TRANSITION_CLEANUP)
     assert change(probe, Transition.TRANSITION_UNCONFIGURED_SHUTDOWN)

@@ -43,7 +43,7 @@ from sspg_ros.ros.qos import (
     quiet_publisher as quiet,
     STATS_QOS,
 )
-from sspg_ros.ros.robot_io import ROBOT_PARAMS, RobotIO, spec_for
+from sspg_ros.ros.robot_io import EStop, ROBOT_PARAMS, RobotIO, spec_for
 from sspg_ros.ros.run import run_node
 from sspg_ros.ros.vector_io import VectorIO
 from std_msgs.msg import Float64MultiArray, String
@@ -92,14 +92,14 @@ class PolicyNode(LifecycleNode):
         self.interface = declare_all(self, [INTERFACE]).interface
         self.problems: list[str] = []  # robot mode: bad start-up values fail configure
         p = self.p = declare_all(self, PARAMS, self.problems if self.robot else None)
-        self.warn = Throttle(self)
-        self.graph = GraphWatch(self)
+        self.warn, self.graph = Throttle(self), GraphWatch(self)
         self.stats_pub = quiet(self, Float64MultiArray, '~/reasoning', STATS_QOS)
         self.meta_pub = quiet(self, String, '~/metadata', LATCHED_QOS)
         self.diag_pub = quiet(self, DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         self.host: PolicyHost | None = None
         self.io: VectorIO | RobotIO | None = None
         self.configure_error = ''
+        self.estop = EStop(self, self.graph, self.on_event) if self.robot else None
         watch, sub = self.graph.watch, self.create_subscription
         watch(sub(String, 'checkpoint', self.on_announcement, LATCHED_QOS), 'std_msgs/msg/String')
         watch(sub(String, 'environment', self.on_environment, LATCHED_QOS), 'std_msgs/msg/String')
@@ -146,8 +146,10 @@ class PolicyNode(LifecycleNode):
             return VectorIO(self, host, self.graph, p.spin_ms, self.stats_pub)
         if error:
             raise InputError(f'checkpoint: {error}')
-        spec = spec_for(p.robot, host)
-        return RobotIO(self, host, spec, self.graph, p, self.on_event)
+        host.swaps_refused = ('robot mode: a checkpoint changes while unconfigured (cleanup, set '
+                              "'checkpoint', configure), where its interface spec is checked")
+        return RobotIO(self, host, spec_for(p.robot, host), self.graph, p, self.on_event,
+                       self.estop)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Start acting (robot mode: the control thread, its real-time settings, soft start)."""

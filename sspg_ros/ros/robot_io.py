@@ -126,7 +126,7 @@ class RobotIO:
     """The robot-mode side of policy_node: sources, the control thread, commands, the e-stop."""
 
     def __init__(self, node: Node, host: PolicyHost, spec: RobotSpec, graph: GraphWatch,
-                 p: Any, on_event: Callable[[str, str], None]) -> None:
+                 p: Any, on_event: Callable[[str, str], None], estop: 'EStop') -> None:
         """Check the spec against the loaded policy and create the entities (no thread yet)."""
         assert host.actor is not None
         actor_spec = host.actor.spec
@@ -185,11 +185,11 @@ class RobotIO:
             self.command_pub = graph.watch(pub, 'std_msgs/msg/Float64MultiArray')
         self.tick_pub = node.create_publisher(Float64MultiArray, '~/tick', STATS_QOS)
         self.entities += [
-            self.command_pub, self.tick_pub,
-            node.create_subscription(Bool, '~/estop', self._on_estop_topic, qos_profile(10)),
-            node.create_service(Trigger, '~/estop', self._on_estop),
-            node.create_service(Trigger, '~/estop_reset', self._on_estop_reset),
-        ]
+            self.command_pub, self.tick_pub]
+        self.estop_owner = estop
+        if estop.latched:  # latched before this configure: it holds from the first tick
+            self.guard.estop(estop.reason)
+        estop.io = self
 
     def _keeper(self, name: str, convert: Callable[..., Any]) -> Callable[[Any], None]:
         """Return the callback that keeps source ``name``'s newest message as a sample."""
@@ -244,6 +244,8 @@ class RobotIO:
                 due = now + period
                 while not stopping.is_set() and context.ok():
                     now = clock.now().nanoseconds
+                    if due - now > 2 * period:  # the clock jumped back (a /clock reset)
+                        due = now + period
                     if now < due:  # wait for messages or the instant (sim time: re-check often)
                         compat.clear_and_add(wait_set, subs, [self.wake])
                         wait_set.wait(min(due - now, period // 4) if clock.ros_time_is_active
@@ -300,6 +302,7 @@ class RobotIO:
     def close(self) -> None:
         """Deactivate and destroy every entity this interface created."""
         self.deactivate()
+        self.estop_owner.io = None
         self.graph.unwatch(self.command_pub, *(sub for sub, _ in self.sources))
         self.helper.destroy_node()
         for entity in self.entities:
@@ -380,40 +383,22 @@ class RobotIO:
         else:
             self.command_pub.publish(Float64MultiArray(data=values))
 
-    # ----- the emergency stop -----
+    # ----- the emergency stop (``EStop`` holds the latch and serves the topic and services) -----
 
-    def _on_estop_topic(self, msg: Bool) -> None:
-        """Latch the e-stop on a true ``~/estop`` message (false does not release it)."""
-        if msg.data:
-            self._estop(f"topic '{self.node.get_name()}/estop'")
-
-    def _estop(self, reason: str) -> str:
-        """Latch the e-stop, send the safe command at once; return what happened."""
+    def estop(self, reason: str) -> str:
+        """Latch the guard's e-stop and send the safe command at once; return the event."""
         with self.lock:
-            event = self.guard.estop(reason)
-            out = self.guard.tick(None, None, self.now_ns() * 1e-9)[0] if event else None
+            event = self.guard.estop(reason) or 'emergency stop already latched'
+            out = self.guard.tick(None, None, self.now_ns() * 1e-9)[0]
             if out is not None:
                 self.publish(out)
-        if event is None:
-            return 'emergency stop already latched'
-        self.on_event('warn', event)
         return event
 
-    def _on_estop(self, request: Trigger.Request, response: Trigger.Response) -> Any:
-        """``~/estop``: latch the emergency stop."""
-        response.success, response.message = True, self._estop('service ~/estop')
-        return response
-
-    def _on_estop_reset(self, request: Trigger.Request, response: Trigger.Response) -> Any:
-        """``~/estop_reset``: release a latched e-stop through a soft start."""
+    def reset_estop(self) -> str:
+        """Release the guard's e-stop through a soft start; return the event."""
         with self.lock:
             now = self.now_ns()
-            event = self.guard.reset_estop(now * 1e-9, self.measured(now))
-        response.success = event is not None
-        response.message = event or 'no emergency stop latched'
-        if event:
-            self.on_event('info', event)
-        return response
+            return self.guard.reset_estop(now * 1e-9, self.measured(now)) or 'emergency stop reset'
 
     def values(self) -> dict[str, Any]:
         """Return what ``/diagnostics`` reports of the robot interface."""
@@ -421,3 +406,55 @@ class RobotIO:
                 'robot_problem': self.problem or '', 'ticks': self.ticks,
                 'ticks_in_safe_behaviour': self.safe_ticks, 'ticks_missed': self.missed,
                 'control_rate_hz': 1e9 / self.period_ns, **self.settings}
+
+
+class EStop:
+    """
+    A robot-mode node's emergency stop: ``~/estop`` (topic and service) and ``~/estop_reset``.
+
+    They exist from the node's start, in every lifecycle state, and the latch outlives every
+    transition (cleanup and configure included): only ``~/estop_reset`` releases it. A configured
+    interface (``io``) is told at once and sends its safe command.
+    """
+
+    def __init__(self, node: Node, graph: GraphWatch,
+                 on_event: Callable[[str, str], None]) -> None:
+        """Create the topic and the services; nothing latched."""
+        self.node, self.on_event = node, on_event
+        self.latched, self.reason = False, ''
+        self.io: RobotIO | None = None
+        graph.watch(node.create_subscription(Bool, '~/estop', self._on_topic, qos_profile(10)),
+                    'std_msgs/msg/Bool')
+        node.create_service(Trigger, '~/estop', self._on_service)
+        node.create_service(Trigger, '~/estop_reset', self._on_reset)
+
+    def latch(self, reason: str) -> str:
+        """Latch the e-stop (once); return what happened."""
+        if self.latched:
+            return 'emergency stop already latched'
+        self.latched, self.reason = True, reason
+        event = self.io.estop(reason) if self.io is not None else (
+            f'emergency stop ({reason}): latched; no command until ~/estop_reset')
+        self.on_event('warn', event)
+        return event
+
+    def _on_topic(self, msg: Bool) -> None:
+        """Latch on a true ``~/estop`` message (false does not release it)."""
+        if msg.data:
+            self.latch(f"topic '{self.node.get_name()}/estop'")
+
+    def _on_service(self, request: Trigger.Request, response: Trigger.Response) -> Any:
+        """``~/estop``: latch the emergency stop."""
+        response.success, response.message = True, self.latch('service ~/estop')
+        return response
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Any:
+        """``~/estop_reset``: release a latched e-stop (through a soft start if acting)."""
+        response.success = self.latched
+        if not self.latched:
+            response.message = 'no emergency stop latched'
+            return response
+        self.latched = False
+        response.message = self.io.reset_estop() if self.io is not None else 'emergency stop reset'
+        self.on_event('info', response.message)
+        return response
