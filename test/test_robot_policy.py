@@ -116,9 +116,11 @@ def test_lifecycle_watchdog_and_estop_over_dds(install, domain, probe, procs, tm
     assert any(np.abs(c).max() > 1e-6 for c in policy)  # the policy's, not the default pose
 
     # a stale source: the safe behaviour (the default pose) within one period of going stale
+    recoveries = len(logged(logs, 'fresh again'))  # one, if the first tick preceded the input
     robot.publishing.clear()
-    probe.wait_for(lambda: logged(logs, r'safe behaviour'), 30, 'the safe behaviour')
-    line = logged(logs, r'safe behaviour')[0]
+    # (a first tick before the first message may have said 'nothing received': not this one)
+    probe.wait_for(lambda: logged(logs, r'safe behaviour.* ms old'), 30, 'the safe behaviour')
+    line = logged(logs, r'safe behaviour.* ms old')[0]
     age = float(re.search(r'([\d.]+) ms old', line).group(1))
     late = max((t.data[1] - t.data[0]) * 1e-6 for t in list(ticks))  # ticks' own lateness
     assert 40.0 < age <= 40.0 + PERIOD_S * 1e3 + late + 1.0, (line, late)
@@ -127,7 +129,7 @@ def test_lifecycle_watchdog_and_estop_over_dds(install, domain, probe, procs, tm
     assert all(np.allclose(c.data, 0.0) for c in list(commands)[n + 1:n + 5])
     # fresh input again: left by itself, through a soft start
     robot.publishing.set()
-    probe.wait_for(lambda: logged(logs, 'fresh again'), 30, 'the recovery')
+    probe.wait_for(lambda: len(logged(logs, 'fresh again')) > recoveries, 30, 'the recovery')
     n = len(commands)
     probe.wait_for(lambda: len(commands) > n + 40, 30, 'commands after recovery')
     assert any(np.abs(c.data).max() > 1e-6 for c in list(commands)[-10:])
@@ -201,8 +203,9 @@ def test_a_missing_joint_or_a_nan_is_named_and_holds_the_safe_behaviour(install,
     n = len(commands)
     probe.wait_for(lambda: len(commands) > n + 10, 30, 'safe commands')
     assert all(np.allclose(c.data, 0.0) for c in list(commands)[n:])
+    recoveries = len(logged(logs, 'fresh again'))
     robot.nan_joint = ''  # and fresh, finite input leaves it
-    probe.wait_for(lambda: logged(logs, 'fresh again'), 30, 'the recovery')
+    probe.wait_for(lambda: len(logged(logs, 'fresh again')) > recoveries, 30, 'the recovery')
 
 
 BAD_SPEC = """
