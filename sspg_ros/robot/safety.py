@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import re
-from typing import Mapping
+from typing import Callable, Mapping
 
 import numpy as np
 from sspg_ros.errors import InputError
@@ -152,12 +152,14 @@ class CommandGuard:
         return 'emergency stop reset: soft start'
 
     def tick(self, proposed: np.ndarray | None, problem: str | None, now_s: float,
-             measured: np.ndarray | None = None) -> tuple[np.ndarray | None, str | None]:
+             measured: Callable[[], np.ndarray | None] | None = None,
+             ) -> tuple[np.ndarray | None, str | None]:
         """
         Return this tick's command (None: send nothing) and the event, if the state changed.
 
-        ``measured`` (the joints' measured pose, if known) is where a soft start out of the safe
-        behaviour begins when no command has been sent yet.
+        ``measured()`` (the joints' measured pose, None if unknown) is where a soft start out of
+        the safe behaviour begins when no command has been sent yet; it is called only then,
+        not on every tick.
         """
         if self.state in (INACTIVE, ESTOP):
             return (self._safe_output() if self.state == ESTOP else None), None
@@ -171,7 +173,8 @@ class CommandGuard:
         if self.state == SAFE:  # fresh input again: back through a soft start
             event = f'input fresh again ({self.reason}: over): soft start from the last command'
             start = self.last if self.last is not None else (
-                measured if measured is not None else self.default_pose)
+                measured() if measured is not None else None)
+            start = self.default_pose if start is None else start
             self._soft_start(np.clip(start, self.lower, self.upper), now_s)
         target = np.clip(np.asarray(proposed, float), self.lower, self.upper)
         if self.state == SOFT_START:

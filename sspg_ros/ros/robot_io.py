@@ -63,6 +63,8 @@ SOURCE_TYPES: dict[str, tuple[Any, str, Callable[..., Any]]] = {
     'twist': (Twist, 'geometry_msgs/msg/Twist', robot_msgs.sample_from_twist),
 }
 
+# a one-point trajectory's field for each command interface
+TRAJECTORY_FIELD = {'position': 'positions', 'velocity': 'velocities', 'effort': 'effort'}
 # policy_node's robot-mode parameters (the node's table takes them in)
 ROBOT_PARAMS = (
     Param('robot', '', 'robot: the interface spec (a name in config/robots or a path); empty: '
@@ -175,7 +177,6 @@ class RobotIO:
             sub = self.helper.create_subscription(cls, source.topic, lambda _: None, sensor)
             self.sources.append((graph.watch(sub, type_name), self._keeper(name, convert)))
         self.wake = self.helper.create_guard_condition(lambda: None)
-        self.entities: list[Any] = []
         command = spec.command
         if command.message == 'trajectory':
             pub = node.create_publisher(JointTrajectory, command.topic, qos_profile(1))
@@ -184,8 +185,6 @@ class RobotIO:
             pub = node.create_publisher(Float64MultiArray, command.topic, qos_profile(1))
             self.command_pub = graph.watch(pub, 'std_msgs/msg/Float64MultiArray')
         self.tick_pub = node.create_publisher(Float64MultiArray, '~/tick', STATS_QOS)
-        self.entities += [
-            self.command_pub, self.tick_pub]
         self.estop_owner = estop
         if estop.latched:  # latched before this configure: it holds from the first tick
             self.guard.estop(estop.reason)
@@ -305,13 +304,8 @@ class RobotIO:
         self.estop_owner.io = None
         self.graph.unwatch(self.command_pub, *(sub for sub, _ in self.sources))
         self.helper.destroy_node()
-        for entity in self.entities:
-            for destroy in ('destroy_subscription', 'destroy_publisher', 'destroy_service'):
-                try:
-                    if getattr(self.node, destroy)(entity):
-                        break
-                except (TypeError, AttributeError):
-                    continue
+        self.node.destroy_publisher(self.command_pub)
+        self.node.destroy_publisher(self.tick_pub)
 
     def measured(self, now_ns: int) -> np.ndarray | None:
         """
@@ -355,7 +349,7 @@ class RobotIO:
                 problem = 'the policy gave no finite action'
         with self.lock:  # the e-stop cannot slip between the guard's answer and its publication
             out, event = self.guard.tick(proposed, problem, started * 1e-9,
-                                         self.measured(started))
+                                         lambda: self.measured(started))
             if out is not None:
                 self.publish(out)
         self.problem = problem
@@ -375,9 +369,7 @@ class RobotIO:
         if self.spec.command.message == 'trajectory':
             sec, nanosec = divmod(self.period_ns, 10**9)
             point = JointTrajectoryPoint(time_from_start=Duration(sec=sec, nanosec=nanosec))
-            # the field of the controller's command interface
-            field = {'position': 'positions', 'velocity': 'velocities', 'effort': 'effort'}
-            setattr(point, field[self.spec.command.interface], values)
+            setattr(point, TRAJECTORY_FIELD[self.spec.command.interface], values)
             msg = JointTrajectory(joint_names=list(self.map.joints), points=[point])
             self.command_pub.publish(msg)
         else:
