@@ -148,8 +148,11 @@ def test_recorded_bag_equals_what_sim_bridge_published(install, domain, probe, p
          'checkpoint': str(_checkpoint(install))},
         domain, tmp_path,
     ))
+    # both ends discovered: its observation reader, and its action writer by the probe (actions
+    # sent before the probe matches the writer would be lost)
     probe.wait_for(
-        lambda: probe.node.count_subscribers('/observation') == 1, 120, 'a new policy_node'
+        lambda: probe.node.count_subscribers('/observation') == 1
+        and probe.node.count_publishers('/action') == 1, 120, 'a new policy_node'
     )
     with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
         conn = [c for c in r.connections if c.topic == '/observation']
