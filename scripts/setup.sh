@@ -13,6 +13,14 @@ if [ "${1:-}" = "--test" ]; then
 else
   .venv/bin/python -m pip install -q -r requirements.txt
 fi
+# sspg_interfaces (an ament_cmake interface package) is built from the wheels into .venv; it needs
+# CMake and a compiler: installed from Debian here when missing and permitted (root)
+if ! command -v cmake >/dev/null || ! command -v c++ >/dev/null; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    apt-get install -y -q cmake g++ make >/dev/null
+  fi
+fi
+scripts/build_interfaces.sh
 # the package itself, editable, so scripts and benchmarks import it from any directory
 .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
-.venv/bin/python -c "import torch, mujoco, dm_control, gymnasium, rclpy; print('sspg_ros venv ready: torch', torch.__version__)"
+.venv/bin/python -c "import torch, mujoco, dm_control, gymnasium, rclpy, sspg_interfaces.msg; print('sspg_ros venv ready: torch', torch.__version__)"
