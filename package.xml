@@ -9,6 +9,8 @@
 
   <!-- every run-time import of sspg_ros (research/ aside) has its rosdep key here; the imports
        with no rosdep key are listed in the README (test/test_package_xml.py checks both) -->
+  <!-- this repository's interface package (sspg_interfaces/, built beside sspg_ros) -->
+  <depend>sspg_interfaces</depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>std_msgs</exec_depend>

@@ -21,6 +21,7 @@ ROSDEP = {
     'rosgraph_msgs': 'rosgraph_msgs', 'rcl_interfaces': 'rcl_interfaces',
     'builtin_interfaces': 'builtin_interfaces', 'geometry_msgs': 'geometry_msgs',
     'nav_msgs': 'nav_msgs', 'trajectory_msgs': 'trajectory_msgs',
+    'sspg_interfaces': 'sspg_interfaces',  # this repository's interface package (a workspace key)
     'numpy': 'python3-numpy', 'yaml': 'python3-yaml', 'torch': 'python3-torch',
     'gymnasium': 'python3-gymnasium-pip', 'mujoco': 'python3-mujoco-pip',
     'matplotlib': 'python3-matplotlib', 'tqdm': 'python3-tqdm',
@@ -44,7 +45,8 @@ def _imports() -> set[str]:
 
 
 def test_every_run_time_import_is_declared_or_named():
-    depends = {e.text for e in ET.parse(ROOT / 'package.xml').getroot().iter('exec_depend')}
+    root = ET.parse(ROOT / 'package.xml').getroot()
+    depends = {e.text for tag in ('exec_depend', 'depend') for e in root.iter(tag)}
     imports = _imports()
     unknown = sorted(imports - set(ROSDEP))
     assert not unknown, f'imports with no entry in ROSDEP (find their rosdep key): {unknown}'
@@ -56,3 +58,17 @@ def test_every_run_time_import_is_declared_or_named():
     assert not unnamed, f"the README's 'Installing the ROS way' does not name {unnamed}"
     # the scan sees what it must (a scan that found nothing would pass every check above)
     assert {'torch', 'rclpy', 'gymnasium', 'mcap', 'safetensors'} <= imports
+
+
+def test_the_interface_package_is_declared_both_ways():
+    """sspg_ros depends on sspg_interfaces; that package is an ament_cmake rosidl package."""
+    depends = {e.text for e in ET.parse(ROOT / 'package.xml').getroot().iter('depend')}
+    assert 'sspg_interfaces' in depends
+    root = ET.parse(ROOT / 'sspg_interfaces' / 'package.xml').getroot()
+    assert root.findtext('name') == 'sspg_interfaces'
+    assert root.find('export').findtext('build_type') == 'ament_cmake'
+    assert root.findtext('member_of_group') == 'rosidl_interface_packages'
+    cmake = (ROOT / 'sspg_interfaces' / 'CMakeLists.txt').read_text()
+    for f in sorted((ROOT / 'sspg_interfaces').glob('*/*.*')):
+        if f.suffix in ('.msg', '.srv'):  # every interface file is generated
+            assert f'"{f.parent.name}/{f.name}"' in cmake, f'{f.name} is not in CMakeLists.txt'
