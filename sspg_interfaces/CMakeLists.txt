@@ -16,6 +16,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Action.msg"
   "msg/Reasoning.msg"
   "msg/EpisodeEvent.msg"
+  "msg/LearnerProgress.msg"
   "srv/Reset.srv"
   DEPENDENCIES builtin_interfaces std_msgs
 )
