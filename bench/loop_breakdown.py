@@ -81,8 +81,9 @@ def node_main(which: str, out: str, ros_args: list[str]) -> None:
     if which == 'policy':
         from sspg_ros.core.actor import Actor
         from sspg_ros.nodes import policy_node as module
+        from sspg_ros.ros.vector_io import VectorIO
 
-        wrap(module.PolicyNode, 'on_observation', 'p_in', 'p_out')
+        wrap(VectorIO, 'on_observation', 'p_in', 'p_out')  # the Observation handler
         wrap(Actor, 'act', 'p_act0', 'p_act1')
     else:
         from sspg_ros.nodes import sim_bridge as module

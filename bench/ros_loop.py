@@ -36,10 +36,10 @@ import time
 from _common import add_json_option, colcon_install, emit_json, next_domain, Probe, Process
 from diagnostic_msgs.msg import DiagnosticArray
 import rclpy.qos
+from sspg_interfaces.msg import Transition
 from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.envs import make_env
 from sspg_ros.envs.stepper import EnvStepper, run_episodes
-from std_msgs.msg import Float64MultiArray
 import torch
 
 TASK = 'InvertedPendulum-v5'
@@ -82,7 +82,7 @@ class Loop:
         # With observe=False nothing subscribes per step: the probe's executor wakes for every
         # transition and costs ~0.5 ms of CPU per step on 2 cores, which the loop then lacks.
         self.records = self.probe.subscribe(
-            Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000)
+            Transition, 'transition', rclpy.qos.QoSProfile(depth=1000)
         ) if observe else []
         self.diags = self.probe.subscribe(
             DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=100)
@@ -152,12 +152,12 @@ class Loop:
 
 
 def gaps(records: list) -> int:
-    """Lost records: breaks in the (episode, step) sequence of transition messages."""
+    """Lost records: breaks in the (episode, step) sequence of typed transition records."""
     lost = 0
     for prev, cur in zip(records, records[1:]):
-        ep, st, done = int(prev.data[-2]), int(prev.data[-1]), prev.data[-4] or prev.data[-3]
+        ep, st, done = prev.episode, prev.step, prev.terminated or prev.truncated
         want = (ep + 1, 0) if done else (ep, st + 1)
-        lost += (int(cur.data[-2]), int(cur.data[-1])) != want
+        lost += (cur.episode, cur.step) != want
     return lost
 
 

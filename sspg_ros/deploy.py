@@ -17,7 +17,7 @@ import time
 from typing import Any, Sequence
 
 import numpy as np
-from sspg_ros.data.transition import parse_tag
+from sspg_ros.data.pacing import Tag
 from sspg_ros.errors import InputError, SspgError
 from sspg_ros.shipped import shipped_checkpoint
 
@@ -191,11 +191,12 @@ class PixelObservations:
     Pairs ``observation`` records with their ``image`` frames and keeps the frame stack.
 
     In pixel mode sim_bridge publishes each observation twice: the frame as a sensor_msgs/Image
-    (for the policy and for image tools) and, on ``observation``, a record labelled with the
-    step's tag whose data is the image's stamp (sec, nanosec). Whichever arrives second completes
-    the pair. An episode's first step (tag step 0) restarts the stack with its frame repeated, as
-    ``core.pixels.FrameStack`` does in training; a repeated tag (a resent observation) acts on
-    the same stack again instead of pushing its frame twice.
+    (for the policy and for image tools) and, on ``observation``, an
+    ``sspg_interfaces/msg/Observation`` with the step's (episode, step), no values and the
+    image's stamp in its header. Whichever arrives second completes the pair. An episode's
+    first step (step 0) restarts the stack with its frame repeated, as ``core.pixels.FrameStack``
+    does in training; a repeated tag (a resent observation) acts on the same stack again instead
+    of pushing its frame twice.
     """
 
     def __init__(self, frame_stack: int, keep: int = 32) -> None:
@@ -204,38 +205,39 @@ class PixelObservations:
         self.stack = FrameStack(frame_stack)
         self.keep = keep
         self.frames: dict[int, np.ndarray] = {}
-        self.pending: dict[int, str] = {}  # stamp -> observation label, waiting for the image
-        self.last: tuple[str, np.ndarray] | None = None  # the last label acted on and its stack
+        self.pending: dict[int, Tag | None] = {}  # stamp -> observation tag, waiting for its image
+        self.last: tuple[Tag | None, np.ndarray] | None = None  # the last tag acted on, its stack
 
-    def add_image(self, stamp: int, frame: np.ndarray) -> list[tuple[str, np.ndarray]]:
-        """Keep a frame; return the observations it completes (label, stacked frames)."""
+    def add_image(self, stamp: int, frame: np.ndarray) -> list[tuple[Tag | None, np.ndarray]]:
+        """Keep a frame; return the observations it completes (tag, stacked frames)."""
         self.frames[stamp] = frame
         while len(self.frames) > self.keep:
             self.frames.pop(next(iter(self.frames)))
-        label = self.pending.pop(stamp, None)
-        return [] if label is None else [self._stacked(label, frame)]
+        if stamp not in self.pending:
+            return []
+        return [self._stacked(self.pending.pop(stamp), frame)]
 
-    def add_observation(self, label: str, data: Sequence[float]) -> tuple[str, np.ndarray] | None:
-        """Take an observation record; return (label, stacked frames) once its image is here."""
-        if len(data) != 2 or not all(math.isfinite(v) and v >= 0 for v in data):
-            raise ObservationError('length', f'pixel observation record holds {list(data)[:4]}, '
-                                   'expected the image stamp [sec, nanosec]')
-        stamp = stamp_ns(int(data[0]), int(data[1]))
+    def add_observation(self, tag: Tag | None, stamp: int,
+                        data: Sequence[float] = ()) -> tuple[Tag | None, np.ndarray] | None:
+        """Take an observation (its header stamp in ns); return (tag, stacked frames) or None."""
+        if len(data):
+            raise ObservationError('length', f'pixel observation holds {len(data)} values '
+                                   f'({list(data)[:4]}), expected none: its frame is the image '
+                                   'with the same stamp')
         frame = self.frames.get(stamp)
         if frame is None:
-            self.pending[stamp] = label
+            self.pending[stamp] = tag
             while len(self.pending) > self.keep:
                 self.pending.pop(next(iter(self.pending)))
             return None
-        return self._stacked(label, frame)
+        return self._stacked(tag, frame)
 
-    def _stacked(self, label: str, frame: np.ndarray) -> tuple[str, np.ndarray]:
-        if self.last is not None and self.last[0] == label:
+    def _stacked(self, tag: Tag | None, frame: np.ndarray) -> tuple[Tag | None, np.ndarray]:
+        if self.last is not None and tag is not None and self.last[0] == tag:
             return self.last
-        tag = parse_tag(label)
         first = tag is not None and tag[1] == 0  # no tag: one continuous stream
         obs = self.stack.reset(frame) if first else self.stack.push(frame)
-        self.last = (label, obs)
+        self.last = (tag, obs)
         return self.last
 
     def reset(self) -> None:

@@ -15,16 +15,19 @@ Its life, as a node (or a lifecycle node's configure/activate) drives it:
   and, in explore mode, N̂; eval mode takes the checkpoint's N̂; a network of another shape is
   a new policy whose memories are drawn anew (``memory_generation`` counts the re-draws).
   ``publish_info`` receives the metadata record (``policy_info``) of each policy swapped in.
-- ``observation(label, data)`` / ``image(...)``: check an input; return what to act on.
-- ``decide(label, obs, t0, emit)``: one decision (the warm-up's uniform action, or reasoning
-  within the budget), ``emit(action, label)`` when the action is finite, and the record of
-  ``REASONING_DIMS`` it returns (the node's ``~/reasoning``).
+- ``observation(tag, data, stamp)`` / ``image(...)``: check an input; return what to act on.
+  A tag is the observation's (episode, step), as ``sspg_interfaces/msg/Observation`` carries
+  it; None where there is none (robot mode).
+- ``decide(tag, obs, t0, emit)``: one decision (the warm-up's uniform action, or reasoning
+  within the budget), ``emit(action, reasoning_steps)`` when the action is finite, and the
+  ``Decision`` record it returns (the node's ``~/reasoning``, ``sspg_interfaces/msg/Reasoning``).
 - ``set_budget``, ``reset_memory``, ``set_environment`` (the task/policy pairing check) and
   ``health`` (what ``/diagnostics`` says) around them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 from pathlib import Path
@@ -40,6 +43,7 @@ from sspg_ros.core.contracts import ActInfo
 from sspg_ros.core.learner import warmup_generator
 from sspg_ros.data import transition
 from sspg_ros.data.bag_feed import spec_from_environment
+from sspg_ros.data.pacing import Tag
 from sspg_ros.deploy import (
     Budget,
     check_observation,
@@ -53,12 +57,22 @@ from sspg_ros.errors import InputError
 import torch
 
 MODES = ('eval', 'explore')
-# the record of one decision (name, size, stride), as ``labelled_msg`` lays it out on ~/reasoning
-REASONING_DIMS = (('steps', 1, 5), ('psrf', 1, 4), ('latency_ms', 1, 3),
-                  ('memory_generation', 1, 2), ('n_hat', 1, 1))
 OK, WARN, ERROR = 0, 1, 2  # health levels, as diagnostic_msgs/DiagnosticStatus numbers them
 
 Warn = Callable[..., None]  # warn(kind, message, level='warn'|'error')
+
+
+@dataclasses.dataclass(frozen=True)
+class Decision:
+    """The record of one decision, as ``~/reasoning`` carries it (an sspg_interfaces Reasoning)."""
+
+    steps: int  # reasoning steps taken (0 for a warm-up action)
+    psrf: float  # the PSRF when reasoning stopped; NaN when never evaluated
+    stop: str  # why reasoning stopped (ActInfo.stop): converged | max_steps | ... | random
+    latency_ms: float  # from the observation's arrival to the action's emission
+    memory_generation: int  # the action memory's re-draws before this decision
+    n_hat: float  # the actor's N̂ after the decision
+    reasoning_steps: int  # k of an exploration decision that updated N̂ (spec §5.2), else 0
 
 
 def policy_info(actor: Actor, meta: dict, path: str) -> dict[str, Any]:
@@ -251,12 +265,14 @@ class PolicyHost:
 
     # ----- the control path -----
 
-    def observation(self, label: str, data: Sequence[float]) -> tuple[str, np.ndarray] | None:
+    def observation(self, tag: Tag | None, data: Sequence[float],
+                    stamp: int = 0) -> tuple[Tag | None, np.ndarray] | None:
         """
-        Check an ``observation`` record; return (label, what to act on) or None.
+        Check an ``observation`` record; return (tag, what to act on) or None.
 
-        A state policy acts on the vector itself; a pixel policy's record names its image's
-        stamp, and None waits for that image (``image`` then returns the pair).
+        A state policy acts on the vector itself; a pixel policy's record is empty and stands
+        for the image of the same ``stamp`` (ns), and None waits for that image (``image`` then
+        returns the pair).
         """
         with self.lock:
             actor = self.actor
@@ -266,15 +282,15 @@ class PolicyHost:
                 return None
             try:
                 if self.pixels is not None:
-                    return self.pixels.add_observation(label, data)
-                return label, check_observation(data, actor.spec.obs_dim)
+                    return self.pixels.add_observation(tag, stamp, data)
+                return tag, check_observation(data, actor.spec.obs_dim)
             except ObservationError as e:
                 self.stats.rejected += 1
                 self.warn(e.kind, f"topic 'observation': {e}; not acting on it")
                 return None
 
     def image(self, encoding: str, height: int, width: int, step: int,
-              data: bytes | Sequence[int], stamp: int) -> list[tuple[str, np.ndarray]]:
+              data: bytes | Sequence[int], stamp: int) -> list[tuple[Tag | None, np.ndarray]]:
         """Keep a pixel policy's camera frame; return the observations it completes."""
         with self.lock:
             actor, joined = self.actor, self.pixels
@@ -288,21 +304,22 @@ class PolicyHost:
                 return []
             return joined.add_image(stamp, frame)
 
-    def decide(self, label: str, obs: np.ndarray, t0: float,
-               emit: Callable[[np.ndarray, str], None]) -> list[float] | None:
+    def decide(self, tag: Tag | None, obs: np.ndarray, t0: float,
+               emit: Callable[[np.ndarray, int], None]) -> Decision | None:
         """
-        Choose the action for one observation; ``emit(action, label)`` it if it is finite.
+        Choose the action for one observation; ``emit(action, reasoning_steps)`` it if finite.
 
-        ``label`` is the observation's (its tag is echoed; an exploration decision appends its
-        step count, ``transition.decision_label``) and ``t0`` its arrival (``perf_counter``),
-        which the deadline and the latency count from. Return the decision's record in
-        ``REASONING_DIMS`` order, or None when nothing was emitted.
+        ``tag`` is the observation's (episode, step), or None (robot mode, where '' is taken
+        as None too): a tag not after the last one is counted stale. ``reasoning_steps`` is the
+        step count of an exploration decision that updated N̂, 0 otherwise; ``t0`` is the
+        observation's arrival (``perf_counter``), which the deadline and the latency count
+        from. Return the decision's record, or None when nothing was emitted.
         """
+        tag = tag or None
         with self.lock:
             actor, budget, generation = self.actor, self.budget, self.memory_generation
             if actor is None:
                 return None
-            tag = transition.parse_tag(label)
             if tag is not None and self.last_tag is not None and tag <= self.last_tag:
                 self.stats.stale += 1
             self.last_tag = tag if tag is not None else self.last_tag
@@ -328,10 +345,14 @@ class PolicyHost:
             return None
         # the step count rides on the action to sim_bridge and into the recorded transition, so
         # a learner elsewhere updates N̂ as this node did (spec §5.2)
-        emit(action, transition.decision_label(label, info.steps if info.counted else 0))
+        # the step count rides on the Action to sim_bridge and into the recorded transition, so
+        # a learner elsewhere updates N̂ as this node did (spec §5.2)
+        k = info.steps if info.counted else 0
+        emit(action, k)
         latency = time.perf_counter() - t0
         self.stats.add(latency, info.steps)
-        return [float(info.steps), info.psrf, latency * 1e3, float(generation), n_hat]
+        return Decision(int(info.steps), float(info.psrf), info.stop, latency * 1e3,
+                        generation, float(n_hat), k)
 
     # ----- reporting -----
 

@@ -1,6 +1,10 @@
 """
 Learning from bags without ROS: bags written by mcap-ros2-support (as another tool writes them).
 
+Records are the typed ``sspg_interfaces/msg/Transition``, serialized by mcap-ros2-support from
+the definition text the recorder stores; the bad-bag checks run on the labelled records of older
+bags too (``legacy``).
+
 Improvement, exact resume, and every kind of bad bag: truncated, corrupted, wrong schema, missing
 topic, gaps, non-finite values, another task.
 """
@@ -22,7 +26,21 @@ from sspg_ros.envs import make_env
 from sspg_ros.training import evaluate
 
 BANDIT = 'bandit-3goal-2d'
-ARRAY = 'std_msgs/msg/Float64MultiArray'
+ARRAY = transition.LEGACY_TYPE
+
+
+def _typed(t, i):
+    """Return t as the typed record's fields (a state task's: no frame stamps)."""
+    return {
+        'header': {'stamp': {'sec': i // 1000, 'nanosec': i % 1000 * 1_000_000}, 'frame_id': ''},
+        'actor': '', 'episode': t.episode, 'step': t.step,
+        'observation': [float(x) for x in t.observation], 'action': [float(x) for x in t.action],
+        'reward': float(t.reward), 'next_observation': [float(x) for x in t.next_observation],
+        'observation_frame': {'sec': 0, 'nanosec': 0},
+        'next_observation_frame': {'sec': 0, 'nanosec': 0},
+        'terminated': bool(t.terminated), 'truncated': bool(t.truncated),
+        'reasoning_steps': t.reasoning_steps or 0,
+    }
 
 
 def _msg(t):
@@ -53,17 +71,24 @@ def _random_transitions(task, n, seed=0):
     return env, out
 
 
-def write_foreign_bag(path, transitions, environment=None, topic='/transition', chunk=8192):
-    """Write a bare .mcap with mcap-ros2-support: no channel metadata, no metadata.yaml."""
+def write_foreign_bag(path, transitions, environment=None, topic='/transition', chunk=8192,
+                      legacy=False):
+    """
+    Write a bare .mcap with mcap-ros2-support: no channel metadata, no metadata.yaml.
+
+    The records are typed (``transition.TYPE``), or labelled (``legacy``: bags before issue 30).
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
+    kind = ARRAY if legacy else transition.TYPE
     with open(path, 'wb') as fh:
         w = Ros2Writer(fh, chunk_size=chunk)
-        schema = w.register_msgdef(ARRAY, message_definition(ARRAY))
+        schema = w.register_msgdef(kind, message_definition(kind))
         if environment is not None:
             s = w.register_msgdef('std_msgs/msg/String', message_definition('std_msgs/msg/String'))
             w.write_message('/environment', s, {'data': json.dumps(environment)}, 0, 0)
         for i, t in enumerate(transitions):
-            w.write_message(topic, schema, _msg(t), 1000 + i, 1000 + i)
+            fields = _msg(t) if legacy else _typed(t, i)
+            w.write_message(topic, schema, fields, 1000 + i, 1000 + i)
         w.finish()
     return path
 
@@ -100,9 +125,11 @@ def test_training_on_a_bag_improves_the_policy_and_resumes_exactly(tmp_path):
     assert (tmp_path / 'run' / 'policies').is_dir()
 
 
-def test_bad_bags_are_refused_or_skipped_and_counted(tmp_path):
+@pytest.mark.parametrize('legacy', [False, True], ids=['typed', 'labelled'])
+def test_bad_bags_are_refused_or_skipped_and_counted(tmp_path, legacy):
     env, data = _random_transitions('InvertedPendulum-v5', 300)
-    good = write_foreign_bag(tmp_path / 'good.mcap', data, env.spec.to_dict(), chunk=2048)
+    good = write_foreign_bag(tmp_path / 'good.mcap', data, env.spec.to_dict(), chunk=2048,
+                             legacy=legacy)
     raw = good.read_bytes()
     # truncated: no footer
     (tmp_path / 'cut.mcap').write_bytes(raw[: len(raw) // 2])
@@ -123,7 +150,7 @@ def test_bad_bags_are_refused_or_skipped_and_counted(tmp_path):
     with pytest.raises(BagError, match='junk.mcap'):
         read_transitions([tmp_path / 'junk.mcap'])
     # missing topic / wrong schema
-    write_foreign_bag(tmp_path / 'other.mcap', data, topic='/something_else')
+    write_foreign_bag(tmp_path / 'other.mcap', data, topic='/something_else', legacy=legacy)
     with pytest.raises(BagError, match='no transition topic'):
         read_transitions([tmp_path / 'other.mcap'])
     with open(tmp_path / 'schema.mcap', 'wb') as fh:
@@ -142,7 +169,7 @@ def test_bad_bags_are_refused_or_skipped_and_counted(tmp_path):
         False, False, data[j].episode, data[j].step,
     )
     holey = [nan if k == j else t for k, t in enumerate(data) if k not in (i, i + 1, i + 2)]
-    write_foreign_bag(tmp_path / 'holey.mcap', holey)
+    write_foreign_bag(tmp_path / 'holey.mcap', holey, legacy=legacy)
     got, summary, _ = read_transitions([tmp_path / 'holey.mcap'])
     assert summary.non_finite == 1 and len(got) == 296
     assert summary.missing == 3 + 1  # the three dropped and the NaN one
@@ -150,7 +177,8 @@ def test_bad_bags_are_refused_or_skipped_and_counted(tmp_path):
     feed = BagFeed(_cfg(), tmp_path / 'run')
     assert feed.ingest(good) == 300
     _, bandit = _random_transitions(BANDIT, 50)
-    other = write_foreign_bag(tmp_path / 'bandit.mcap', bandit, make_env(BANDIT).spec.to_dict())
+    other = write_foreign_bag(tmp_path / 'bandit.mcap', bandit, make_env(BANDIT).spec.to_dict(),
+                              legacy=legacy)
     with pytest.raises(BagError, match='different tasks'):
         feed.ingest(other)
     assert len(feed.learner.replay) == 300
@@ -218,6 +246,10 @@ def test_a_restarted_simulator_starts_a_new_stream_and_repeats_are_skipped(tmp_p
     again = first[:5]  # the simulator restarted: episode 0, step 0 again
     dup = [first[7]]
     write_foreign_bag(tmp_path / 'r.mcap', first + dup + again)
+    got, summary, _ = read_transitions([tmp_path / 'r.mcap'])
+    assert len(got) == 15 and summary.restarts == 1 and summary.repeated == 1
+    assert summary.missing == 0
+    write_foreign_bag(tmp_path / 'r.mcap', first + dup + again, legacy=True)  # an older bag
     got, summary, _ = read_transitions([tmp_path / 'r.mcap'])
     assert len(got) == 15 and summary.restarts == 1 and summary.repeated == 1
     assert summary.missing == 0

@@ -12,9 +12,9 @@ from diagnostic_msgs.msg import DiagnosticArray
 from harness import diagnostic_values, Process
 import numpy as np
 import rclpy.qos
-from sspg_ros.ros.messages import array_msg
+from sspg_interfaces.msg import Action, Observation, Transition
 from sspg_ros.ros.qos import CONTROL_QOS, LATCHED_QOS
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import String
 from test_ros_nodes import _set, shipped_checkpoint
 
 TASK = 'InvertedPendulum-v5'
@@ -49,10 +49,10 @@ BAD_PARAMETERS = [  # (name, value, what the refusal says)
 def test_policy_node_survives_bad_observations_parameters_and_checkpoints(
     install, domain, probe, procs, tmp_path
 ):
-    actions = probe.subscribe(Float64MultiArray, 'action', CONTROL_QOS)
+    actions = probe.subscribe(Action, 'action', CONTROL_QOS)
     diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=50))
     metadata = probe.subscribe(String, '/policy_node/metadata', LATCHED_QOS)
-    pub = probe.node.create_publisher(Float64MultiArray, 'observation', CONTROL_QOS)
+    pub = probe.node.create_publisher(Observation, 'observation', CONTROL_QOS)
     # start-up values out of range, whatever the literal's type: logged, defaults used
     pol = Process(install, 'policy_node',
                   {'checkpoint': str(shipped_checkpoint(install)), 'psrf_threshold': 1000,
@@ -66,7 +66,7 @@ def test_policy_node_survives_bad_observations_parameters_and_checkpoints(
 
     def good_action():
         n, i = len(actions), next(step)
-        pub.publish(array_msg(GOOD, f'e0s{i}'))
+        pub.publish(Observation(episode=0, step=i, observation=GOOD))
         probe.wait_for(lambda: len(actions) > n, 60, f'an action for good observation {i}')
 
     def policy_status():
@@ -75,7 +75,7 @@ def test_policy_node_survives_bad_observations_parameters_and_checkpoints(
     good_action()
     for k, (data, says) in enumerate(BAD_OBSERVATIONS):
         n = len(actions)
-        pub.publish(array_msg(data, f'e0s{next(step)}'))
+        pub.publish(Observation(episode=0, step=next(step), observation=data))
         refused = policy_status().get('rejected_observations', '0')
         failed = policy_status().get('non_finite_decisions', '0')
         probe.wait_for(
@@ -97,7 +97,8 @@ def test_policy_node_survives_bad_observations_parameters_and_checkpoints(
         assert not result.successful and says in result.reason, (name, value, result.reason)
     good_action()
     for i in range(500):  # a flood of bad observations
-        pub.publish(array_msg([float('nan')] * 4 if i % 2 else [1.0], f'e1s{i}'))
+        pub.publish(Observation(episode=1, step=i,
+                                observation=[float('nan')] * 4 if i % 2 else [1.0]))
     good_action()
     # checkpoints: missing, corrupt, another task, a meta.json asking for a vast network
     broken = tmp_path / 'broken'
@@ -115,7 +116,7 @@ def test_policy_node_survives_bad_observations_parameters_and_checkpoints(
         assert not result.successful and says in result.reason, (path, result.reason)
         good_action()
     assert pol.alive()
-    assert all(np.isfinite(a.data).all() for a in actions)
+    assert all(np.isfinite(a.action).all() for a in actions)
     assert status  # diagnostics kept coming
 
 
@@ -128,10 +129,16 @@ BAD_ACTIONS = [  # (data, what the log says for the first of its kind)
 ]
 
 
+def _finite(record):
+    """Tell whether a typed transition record's values are all finite."""
+    return bool(np.isfinite(np.concatenate([
+        record.observation, record.action, [record.reward], record.next_observation])).all())
+
+
 def test_sim_bridge_survives_bad_actions_and_parameters(install, domain, probe, procs, tmp_path):
-    observations = probe.subscribe(Float64MultiArray, 'observation', CONTROL_QOS)
-    records = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=100))
-    act = probe.node.create_publisher(Float64MultiArray, 'action', CONTROL_QOS)
+    observations = probe.subscribe(Observation, 'observation', CONTROL_QOS)
+    records = probe.subscribe(Transition, 'transition', rclpy.qos.QoSProfile(depth=100))
+    act = probe.node.create_publisher(Action, 'action', CONTROL_QOS)
     sim = Process(install, 'sim_bridge',
                   {'env': TASK, 'action_timeout_ms': 600000.0, 'max_episode_steps': 0,
                    'mode': 'sometimes'}, domain, tmp_path)
@@ -141,9 +148,10 @@ def test_sim_bridge_survives_bad_actions_and_parameters(install, domain, probe, 
         assert f'parameter {name}=' in sim.output(), name
     for data, _ in BAD_ACTIONS:
         n, m = len(records), len(observations)
-        act.publish(array_msg(data, observations[-1].layout.dim[0].label))
+        last = observations[-1]
+        act.publish(Action(episode=last.episode, step=last.step, action=data))
         probe.wait_for(lambda: len(records) > n and len(observations) > m, 60, f'a step on {data}')
-        assert sim.alive() and np.isfinite(records[-1].data).all()
+        assert sim.alive() and _finite(records[-1])
     log = sim.output()  # throttled per kind of problem: the first of each kind is logged
     for says in ('clipped', 'is not finite', 'action has 2 values'):
         assert says in log, says
@@ -163,7 +171,7 @@ def test_sim_bridge_survives_bad_actions_and_parameters(install, domain, probe, 
 def test_a_killed_policy_node_leaves_the_safe_action_and_a_new_one_resumes(
     install, domain, probe, procs, tmp_path
 ):
-    records = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
+    records = probe.subscribe(Transition, 'transition', rclpy.qos.QoSProfile(depth=1000))
     diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=50))
     ckpt = {'checkpoint': str(shipped_checkpoint(install))}
     first = Process(install, 'policy_node', ckpt, domain, tmp_path)
@@ -183,8 +191,8 @@ def test_a_killed_policy_node_leaves_the_safe_action_and_a_new_one_resumes(
     n = len(records)
     probe.wait_for(lambda: len(records) >= n + 200, 120, 'the loop to resume')
     # the newest steps are the new policy's (the safe action is exactly 0.0 on this task)
-    assert sum(r.data[4] != 0.0 for r in records[-100:]) >= 90 and sim.alive()
-    assert all(np.isfinite(r.data).all() for r in records)
+    assert sum(r.action[0] != 0.0 for r in records[-100:]) >= 90 and sim.alive()
+    assert all(_finite(r) for r in records)
 
 
 def test_trainer_and_recorder_replace_absurd_start_up_values(

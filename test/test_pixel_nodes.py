@@ -22,13 +22,14 @@ import rclpy.qos
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 from sensor_msgs.msg import Image
+from sspg_interfaces.msg import Transition as TransitionMsg
 from sspg_ros.config import config_from_dict
 from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.learner import Learner
 from sspg_ros.data import transition
 from sspg_ros.data.bag.reader import read_transitions
-from std_msgs.msg import Float64, Float64MultiArray
+from std_msgs.msg import Float64
 import yaml
 
 TASK = 'dmc:cartpole-balance'
@@ -80,7 +81,7 @@ def test_a_pixel_policy_acts_over_ros_and_its_image_bag_trains_and_replays(
     ckpt = _pixel_checkpoint(tmp_path / 'pixel_policy')
     returns = probe.subscribe(Float64, 'episode_return', rclpy.qos.QoSProfile(depth=100))
     images = probe.subscribe(Image, 'image', rclpy.qos.QoSProfile(depth=1000))
-    live = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
+    live = probe.subscribe(TransitionMsg, 'transition', rclpy.qos.QoSProfile(depth=1000))
     procs.append(Process(install, 'policy_node', {'max_steps': 4, 'checkpoint': str(ckpt)},
                          domain, tmp_path))
     bag = tmp_path / 'pixel_bag'
@@ -124,7 +125,7 @@ def test_a_pixel_policy_acts_over_ros_and_its_image_bag_trains_and_replays(
     assert summary.missing_frames == 0 and summary.skipped() == 0, summary.text()
     by_stamp = {(m.header.stamp.sec, m.header.stamp.nanosec): np.frombuffer(
         bytes(m.data), np.uint8).reshape(SIZE, SIZE, 3).transpose(2, 0, 1) for m in images}
-    refs = [transition.decode(m.layout.dim, m.data) for m in live]
+    refs = [transition.from_message(m) for m in live]  # frames named by their stamps
     for t, ref in zip(got_t, refs):
         assert t.observation.shape == (3, SIZE, SIZE)
         assert np.array_equal(t.observation, by_stamp[tuple(int(x) for x in ref.observation)])

@@ -352,19 +352,20 @@ def test_pixel_training_cli_renders_learns_and_resumes_exactly(tmp_path):
 
 
 def test_pixel_observations_pair_images_and_records_in_either_order():
+    # records are (episode, step) tags with their header stamps (ns); a pixel record is empty
     joined = PixelObservations(2)
     assert joined.add_image(10, _frame(1)) == []
-    label, obs = joined.add_observation('e0s0', [0.0, 10.0])  # image first
-    assert label == 'e0s0' and obs[::3, 0, 0].tolist() == [1, 1]
-    assert joined.add_observation('e0s1', [0.0, 20.0]) is None  # record first: waits
-    (label, obs), = joined.add_image(20, _frame(2))
-    assert label == 'e0s1' and obs[::3, 0, 0].tolist() == [1, 2]
-    again = joined.add_observation('e0s1', [0.0, 20.0])  # a resent observation: same stack
+    tag, obs = joined.add_observation((0, 0), 10)  # image first
+    assert tag == (0, 0) and obs[::3, 0, 0].tolist() == [1, 1]
+    assert joined.add_observation((0, 1), 20) is None  # record first: waits
+    (tag, obs), = joined.add_image(20, _frame(2))
+    assert tag == (0, 1) and obs[::3, 0, 0].tolist() == [1, 2]
+    again = joined.add_observation((0, 1), 20)  # a resent observation: same stack
     assert again[1][::3, 0, 0].tolist() == [1, 2]
     joined.add_image(30, _frame(3))
-    assert joined.add_observation('e1s0', [0.0, 30.0])[1][::3, 0, 0].tolist() == [3, 3]
-    with pytest.raises(ObservationError, match=r'image stamp \[sec, nanosec\]'):
-        joined.add_observation('e1s1', [1.0, 2.0, 3.0])
+    assert joined.add_observation((1, 0), 30)[1][::3, 0, 0].tolist() == [3, 3]
+    with pytest.raises(ObservationError, match=r'holds 3 values .* expected none'):
+        joined.add_observation((1, 1), 40, [1.0, 2.0, 3.0])
     rgb = np.zeros((SIZE, SIZE, 3), np.uint8)
     assert image_frame('rgb8', SIZE, SIZE, 3 * SIZE, rgb.tobytes(), (SIZE, SIZE)).shape == (
         3, SIZE, SIZE)

@@ -15,9 +15,8 @@ from sspg_ros.config import config_from_dict, load_config
 from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.core.contracts import EnvSpec
 from sspg_ros.core.learner import Learner
-from sspg_ros.data import transition
 from sspg_ros.deploy import Budget
-from sspg_ros.policy_host import ERROR, OK, PolicyHost, REASONING_DIMS, WARN
+from sspg_ros.policy_host import Decision, ERROR, OK, PolicyHost, WARN
 from sspg_ros.shipped import shipped_checkpoint
 import torch
 
@@ -77,9 +76,10 @@ def _host(mode='eval', log=None, **kw):
     return host, log, infos
 
 
-def _act(host, obs, label='', t0=0.0):
+def _act(host, obs, tag=None, t0=0.0):
+    """Decide on ``obs``; return ((action, reasoning_steps) emitted or None, the Decision)."""
     out = []
-    record = host.decide(label, obs, t0, lambda a, lab: out.append((a, lab)))
+    record = host.decide(tag, obs, t0, lambda a, k: out.append((a, k)))
     return (out[0] if out else None), record
 
 
@@ -94,14 +94,15 @@ def test_a_load_publishes_the_metadata_and_decisions_match_the_actor(ckpts):
     assert log.said('info', 'loaded', 'memories drawn (generation 1)')
     ref, _ = load_actor(ckpts['a'])
     for i, x in enumerate(OBS):
-        label = transition.tag(0, i)
-        ready = host.observation(label, x.tolist())
-        assert ready[0] == label
-        (action, out_label), record = _act(host, ready[1], label)
+        ready = host.observation((0, i), x.tolist())
+        assert ready[0] == (0, i)
+        (action, k), record = _act(host, ready[1], ready[0])
         want, info = ref.act(x, 'eval', **Budget().act_kwargs(0.0))
-        assert np.array_equal(action, want) and out_label == label  # eval: no /k suffix
-        assert len(record) == len(REASONING_DIMS)
-        assert record[0] == info.steps and record[3] == 1.0 and record[4] == ref.steps.mean
+        assert np.array_equal(action, want) and k == 0  # eval: N̂ untouched, no step count
+        assert isinstance(record, Decision) and record.reasoning_steps == 0
+        assert record.steps == info.steps and record.stop == info.stop
+        assert record.memory_generation == 1 and record.n_hat == ref.steps.mean
+        assert record.latency_ms >= 0.0 and record.psrf == record.psrf
     assert host.stats.total == len(OBS) and host.stats.stale == 0
 
 
@@ -110,9 +111,9 @@ def test_explore_decisions_carry_their_step_count_and_move_n_hat(ckpts):
     host.load(ckpts['a'])
     ref, _ = load_actor(ckpts['a'])
     for x in OBS[:4]:
-        (action, label), _ = _act(host, x, 'e0s1')
+        (action, k), record = _act(host, x, (0, 1))
         want, info = ref.act(x, 'explore', **Budget().act_kwargs(0.0))
-        assert np.array_equal(action, want) and label == f'e0s1/k{info.steps}'
+        assert np.array_equal(action, want) and k == info.steps == record.reasoning_steps > 0
     assert host.actor.steps.mean == ref.steps.mean != load_actor(ckpts['a'])[0].steps.mean
     assert host.stats.stale == 3  # the same tag again: resent observations
 
@@ -152,7 +153,7 @@ def test_refusals_keep_what_is_loaded_and_say_so(ckpts, tmp_path):
     why = host.load(str(tmp_path / 'missing'))
     assert why and 'missing' in why and host.actor is None and not infos
     assert log.said('error', 'checkpoint refused, no policy is loaded', 'missing')
-    assert host.observation('', [0.0] * 4) is None and host.stats.rejected == 1
+    assert host.observation(None, [0.0] * 4) is None and host.stats.rejected == 1
     assert log.warned[-1] == ('no-policy', 'error',
                               'observation received but no policy is loaded')
     assert host.health()[:2] == (ERROR, 'no policy loaded')
@@ -196,18 +197,20 @@ def test_the_warm_up_draws_the_clis_actions_then_reasons(ckpts):
     cli = Learner(_cfg(), SPEC)
     rng = cli.rng
     for i in range(3):
-        (action, label), record = _act(host, OBS[i], transition.tag(0, i))
+        (action, k), record = _act(host, OBS[i], (0, i))
         assert np.array_equal(action, cli.actor.random_action(rng))
-        assert label == transition.tag(0, i) and record[0] == 0.0 and np.isnan(record[1])
+        assert k == 0 and record.steps == 0 and np.isnan(record.psrf)
+        assert record.stop == 'random' and record.reasoning_steps == 0
     assert host.actor.steps.mean == n_hat
     assert all(torch.equal(host.actor.memory[m], memory[m]) for m in memory)
-    _, record = _act(host, OBS[3], transition.tag(0, 3))
-    assert record[0] >= 2 and host.actor.steps.mean != n_hat  # reasoning from here on
+    _, record = _act(host, OBS[3], (0, 3))
+    assert record.steps >= 2 and host.actor.steps.mean != n_hat  # reasoning from here on
+    assert record.reasoning_steps == record.steps and record.stop != 'random'
     # eval mode never warms up
     host, _, _ = _host('eval', random_steps=3)
     host.load(ckpts['a'])
     _, record = _act(host, OBS[0])
-    assert record[0] >= 2
+    assert record.steps >= 2
 
 
 def test_bad_observations_are_refused_by_kind(ckpts):
@@ -215,7 +218,7 @@ def test_bad_observations_are_refused_by_kind(ckpts):
     host.load(ckpts['a'])
     for data, kind in (([0.0] * 3, 'length'), ([0.0, float('nan'), 0, 0], 'non-finite'),
                        ([1e39, 0, 0, 0], 'range')):
-        assert host.observation('e0s0', data) is None
+        assert host.observation((0, 0), data) is None
         assert log.warned[-1][:2] == (kind, 'warn')
         assert log.warned[-1][2].startswith("topic 'observation': ")
         assert log.warned[-1][2].endswith('; not acting on it')
@@ -228,11 +231,14 @@ def test_a_non_finite_decision_publishes_nothing():
     # the fault suite's case: the shipped pendulum's beliefs turn non-finite at 1e30
     host, log, _ = _host()
     host.load(str(shipped_checkpoint('InvertedPendulum-v5')))
-    obs = host.observation('', [1e30, 0.0, 0.0, 0.0])[1]
+    obs = host.observation(None, [1e30, 0.0, 0.0, 0.0])[1]
     assert _act(host, obs) == (None, None)
     assert host.stats.non_finite == 1 and log.warned[-1][:2] == ('action', 'error')
     assert 'drove the beliefs non-finite' in log.warned[-1][2]
-    assert _act(host, host.observation('', [0.0] * 4)[1])[0] is not None  # the next one acts
+    assert _act(host, host.observation(None, [0.0] * 4)[1])[0] is not None  # the next one acts
+    # robot mode's call (sspg_ros.ros.robot_io): no tag, given as ''
+    assert host.decide('', np.zeros(4), 0.0, lambda a, k: None).steps >= 2
+    assert host.stats.stale == 0
 
 
 def test_budget_changes_apply_to_the_next_decision(ckpts):
@@ -242,7 +248,7 @@ def test_budget_changes_apply_to_the_next_decision(ckpts):
     budget, why = Budget.checked({'min_steps': 1})
     assert budget == Budget() and 'min_steps=1' in why and 'using the defaults' in why
     host.set_budget(host.budget.replace(max_steps=2))
-    assert _act(host, OBS[0])[1][0] == 2 and host.memory_generation == 1
+    assert _act(host, OBS[0])[1].steps == 2 and host.memory_generation == 1
     host.set_budget(host.budget.replace(num_chains=8), {'num_chains'})
     assert host.actor.num_chains == 8 and host.memory_generation == 2
     assert _act(host, OBS[1])[0] is not None
@@ -293,15 +299,19 @@ def test_a_pixel_policy_pairs_records_with_frames(tmp_path):
     host.load(str(Learner(cfg, spec).save(tmp_path / 'pix')))
     assert host.pixels is not None
     frame = np.full((size, size, 3), 7, np.uint8).tobytes()
-    # the record first: it waits for its image, which completes it
-    assert host.observation('e0s0', [1.0, 5.0]) is None
+    # the record first: it waits for its image (the same stamp), which completes it
+    assert host.observation((0, 0), [], 1_000_000_005) is None
     (ready,) = host.image('rgb8', size, size, 3 * size, frame, 1_000_000_005)
-    assert ready[0] == 'e0s0' and ready[1].shape == (6, size, size)
+    assert ready[0] == (0, 0) and ready[1].shape == (6, size, size)
     assert _act(host, ready[1], ready[0])[0] is not None
     # the image first: the record completes it
     assert host.image('rgb8', size, size, 3 * size, frame, 2_000_000_000) == []
-    label, obs = host.observation('e0s1', [2.0, 0.0])
-    assert label == 'e0s1' and obs.shape == (6, size, size)
+    tag, obs = host.observation((0, 1), [], 2_000_000_000)
+    assert tag == (0, 1) and obs.shape == (6, size, size)
+    # a pixel record with values (a state simulator's): refused by name, not waited on
+    assert host.observation((0, 2), [1.0, 2.0], 3_000_000_000) is None
+    assert log.warned[-1][0] == 'length' and 'expected none' in log.warned[-1][2]
+    host.stats.rejected = 0
     assert host.image('rgb8', size + 1, size, 3 * size, frame, 3) == []
     assert log.warned[-1][0] == 'size' and "topic 'image'" in log.warned[-1][2]
     assert host.stats.rejected == 1

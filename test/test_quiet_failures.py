@@ -5,15 +5,18 @@ What used to fail in silence is said, by real nodes over DDS, read back from /ro
   and the checkpoint (and the launch check refuses the pair before starting either);
 - a best-effort publisher on a reliable control topic and a wrong-type publisher on
   ``checkpoint``: a log line naming the topic and the policy, and diagnostics counters;
+- a publisher of the old untyped records (``std_msgs/Float64MultiArray``) on ``observation``
+  and ``action``: each side names the foreign type, and both stay up;
 - a non-JSON ``environment`` record: trainer_node names the topic, for every such record;
 - a start-up checkpoint that does not exist: "no policy is loaded", not "keeping" one.
 """
 
 from diagnostic_msgs.msg import DiagnosticArray
-from harness import diagnostic_values, Process
+from harness import diagnostic_values, Probe, Process
 import pytest
 from rcl_interfaces.msg import Log
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sspg_interfaces.msg import Observation
 from sspg_ros import shipped
 from sspg_ros.errors import SspgError
 from std_msgs.msg import Float64MultiArray, String
@@ -49,7 +52,7 @@ def test_mismatch_bad_qos_foreign_types_and_bad_records_are_reported(
                    120, 'policy_missing to say that no policy is loaded')
     assert not _said(logs, 'policy_missing', 'keeping the current policy')
     # a best-effort publisher on the reliable 'observation', a wrong type on 'checkpoint'
-    probe.node.create_publisher(Float64MultiArray, 'observation', QoSProfile(
+    probe.node.create_publisher(Observation, 'observation', QoSProfile(
         depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
     probe.node.create_publisher(Float64MultiArray, 'checkpoint', QoSProfile(depth=1))
     probe.wait_for(
@@ -64,6 +67,25 @@ def test_mismatch_bad_qos_foreign_types_and_bad_records_are_reported(
         and 'std_msgs/msg/Float64MultiArray' in diagnostic_values(diags, policy).get(
             'foreign_types', ''), 60, "policy_node's diagnostics to count both")
     assert diagnostic_values(diags, policy).get('incompatible_qos_seen') == '1'
+    # the old untyped records on the control topics (another participant: DDS refuses two types
+    # on one topic in one): a foreign type to each side, which stays up
+    old = Probe(domain)
+    try:
+        for topic in ('observation', 'action'):
+            old.node.create_publisher(Float64MultiArray, topic, QoSProfile(depth=1)).publish(
+                Float64MultiArray(data=[0.0] * 4))
+        for node, topic in (('policy_node', 'observation'), ('sim_bridge', 'action')):
+            probe.wait_for(lambda: _said(logs, node, f"topic '/{topic}' also has publishers of "
+                                         "['std_msgs/msg/Float64MultiArray']; only "
+                                         f'sspg_interfaces/msg/{topic.title()} is used'),
+                           60, f'{node} to name the old type on {topic}')
+        probe.wait_for(
+            lambda: 'std_msgs/msg/Float64MultiArray' in diagnostic_values(
+                diags, 'sim_bridge: simulation').get('foreign_types', ''),
+            60, "sim_bridge's diagnostics to name the old type")
+    finally:
+        old.close()
+    assert all(p.alive() for p in procs)
     # two bad environment records within a second: each one named and logged
     env_pub = probe.node.create_publisher(String, 'environment', QoSProfile(
         depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL))

@@ -19,9 +19,10 @@ import pytest
 import rclpy.qos
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
+from sspg_interfaces.msg import Action, Transition as TransitionMsg
 from sspg_ros.data import transition
 from sspg_ros.data.bag.reader import BagError, read_transitions
-from std_msgs.msg import Float64, Float64MultiArray
+from std_msgs.msg import Float64
 import yaml
 
 TASK = 'InvertedPendulum-v5'
@@ -33,7 +34,7 @@ def _checkpoint(install: Path) -> Path:
 
 def _start_loop(install, domain, probe, procs, tmp_path, recorder_params, episodes):
     """Start policy_node and the recorder, then sim_bridge once the recorder has subscribed."""
-    live = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
+    live = probe.subscribe(TransitionMsg, 'transition', rclpy.qos.QoSProfile(depth=1000))
     probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=100))
     returns = probe.subscribe(Float64, 'episode_return', rclpy.qos.QoSProfile(depth=100))
     procs.append(Process(
@@ -70,7 +71,7 @@ def _recorded(probe, topic):
 
 
 def _as_transitions(msgs):
-    return [transition.decode(m.layout.dim, m.data) for m in msgs]
+    return [transition.from_message(m) for m in msgs]
 
 
 def _same(a, b):
@@ -110,10 +111,10 @@ def test_recorded_bag_equals_what_sim_bridge_published(install, domain, probe, p
     # 2. rosbags (an independent rosbag2 reader): metadata.yaml, QoS, types, every value
     with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
         conns = {c.topic: c for c in r.connections}
-        assert conns['/transition'].msgtype == 'std_msgs/msg/Float64MultiArray'
+        assert conns['/transition'].msgtype == transition.TYPE
         assert conns['/transition'].digest.startswith('RIHS01_')
         msgs = [r.deserialize(raw, c.msgtype) for c, _, raw in r.messages([conns['/transition']])]
-    rb = [transition.decode(m.layout.dim, m.data) for m in msgs]
+    rb = [transition.from_message(m) for m in msgs]
     assert len(rb) == len(expected) and all(_same(a, b) for a, b in zip(rb, expected))
     # 3. mcap with ROS 2 decoding, and the rosbag2 file conventions
     info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
@@ -133,12 +134,12 @@ def test_recorded_bag_equals_what_sim_bridge_published(install, domain, probe, p
                 assert 'reliability' in ch.metadata['offered_qos_profiles']
             assert any(m.name == 'rosbag2' for m in reader.iter_metadata())
             for _, ch, _, m in reader.iter_decoded_messages(topics=['/transition']):
-                decoded.append(transition.decode(m.layout.dim, m.data))
+                decoded.append(transition.from_message(m))
     assert len(decoded) == len(expected) and all(_same(a, b) for a, b in zip(decoded, expected))
     # 4. the player republishes the recorded observations to a live policy_node; as fast as
     # possible, so this one queues its observations instead of keeping only the latest
     procs[0].stop()
-    actions = probe.subscribe(Float64MultiArray, 'action', rclpy.qos.QoSProfile(depth=5000))
+    actions = probe.subscribe(Action, 'action', rclpy.qos.QoSProfile(depth=5000))
     procs.append(Process(
         install, 'policy_node',
         {'max_steps': 1, 'qos_overrides./observation.subscription.depth': 10000,
@@ -156,8 +157,8 @@ def test_recorded_bag_equals_what_sim_bridge_published(install, domain, probe, p
     )
     with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
         conn = [c for c in r.connections if c.topic == '/observation']
-        tags = [r.deserialize(raw, c.msgtype).layout.dim[0].label
-                for c, _, raw in r.messages(conn)]
+        observations = [r.deserialize(raw, c.msgtype) for c, _, raw in r.messages(conn)]
+    tags = [(o.episode, o.step) for o in observations]
     assert len(tags) >= len(expected)
     player = Process(
         install, 'player', {'bag': str(bag), 'topics': '["/observation"]', 'rate': 0.0},
@@ -166,7 +167,7 @@ def test_recorded_bag_equals_what_sim_bridge_published(install, domain, probe, p
     procs.append(player)
     assert player.wait(120) == 0, player.output()
     probe.wait_for(lambda: len(actions) >= len(tags), 120, f'{len(tags)} actions')
-    assert [a.layout.dim[0].label for a in actions[: len(tags)]] == tags
+    assert [(a.episode, a.step) for a in actions[: len(tags)]] == tags
 
 
 def test_killed_recorder_is_recovered_up_to_the_last_chunk(

@@ -18,6 +18,7 @@ from rcl_interfaces.msg import Log
 import rclpy.qos
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
+from sspg_interfaces.msg import Transition as TransitionMsg
 from sspg_ros.data import transition
 from sspg_ros.envs import make_env
 from sspg_ros.envs.robot_sim import RobotView
@@ -175,7 +176,7 @@ def test_hopper_robot_joint_states_commands_and_reset_world(
     install, domain, probe, procs, tmp_path
 ):
     states = probe.subscribe(JointState, 'joint_states', DEPTH)
-    records = probe.subscribe(Float64MultiArray, 'transition', DEPTH)
+    records = probe.subscribe(TransitionMsg, 'transition', DEPTH)
     env_records = probe.subscribe(String, 'environment', LATCHED_QOS)
     logs = probe.subscribe(Log, '/rosout', DEPTH)
     commands = probe.node.create_publisher(Float64MultiArray, 'commands', CONTROL_QOS)
@@ -204,7 +205,7 @@ def test_hopper_robot_joint_states_commands_and_reset_world(
     good = [0.5, -0.3, 0.2]
     commands.publish(array_msg(good))
     efforts_reach(good)
-    probe.wait_for(lambda: any(np.allclose(transition.decode(r.layout.dim, r.data).action, good)
+    probe.wait_for(lambda: any(np.allclose(transition.from_message(r).action, good)
                                for r in records), 30, 'a transition with the command as action')
     commands.publish(array_msg([1.0, 2.0]))  # the wrong length: refused, the last good one held
     probe.wait_for(lambda: _rosout_has(logs, "'/commands'", 'command has 2 values, expected 3'),
@@ -218,7 +219,7 @@ def test_hopper_robot_joint_states_commands_and_reset_world(
     assert episode >= 1
 
     def started():
-        rows = [transition.decode(r.layout.dim, r.data) for r in records]
+        rows = [transition.from_message(r) for r in records]
         return any((t.episode, t.step) == (episode, 0) for t in rows)
 
     probe.wait_for(started, 30, f'the first transition of episode {episode}')

@@ -17,16 +17,16 @@ from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 import rclpy.qos
 from rosgraph_msgs.msg import Clock
+from sspg_interfaces.msg import Action, Observation, Reasoning, Transition
 from sspg_ros.config import Config
 from sspg_ros.core.checkpoint import load_actor, save_checkpoint
 from sspg_ros.core.learner import Learner
 from sspg_ros.data import transition
 from sspg_ros.envs import make_env
 from sspg_ros.envs.stepper import EnvStepper, run_episodes
-from sspg_ros.ros.messages import array_msg
 from sspg_ros.ros.qos import CONTROL_QOS, LATCHED_QOS, STATS_QOS
 from sspg_ros.training import TrainingRun
-from std_msgs.msg import Float64, Float64MultiArray, String
+from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 import torch
 
@@ -65,8 +65,8 @@ def test_install_layout_is_what_ros2_run_uses(install, monkeypatch):
 def test_closed_loop_matches_in_process_evaluation(install, domain, probe, procs, tmp_path):
     episodes = 3
     returns = probe.subscribe(Float64, 'episode_return', rclpy.qos.QoSProfile(depth=100))
-    stats = probe.subscribe(Float64MultiArray, '/policy_node/reasoning', STATS_QOS)
-    probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
+    stats = probe.subscribe(Reasoning, '/policy_node/reasoning', STATS_QOS)
+    probe.subscribe(Transition, 'transition', rclpy.qos.QoSProfile(depth=1000))
     # spin_ms: both control threads busy-poll between messages (the fast path must not change
     # what is computed)
     params = {'max_steps': 4, 'spin_ms': 2.0, 'checkpoint': str(shipped_checkpoint(install))}
@@ -95,7 +95,7 @@ def test_closed_loop_matches_in_process_evaluation(install, domain, probe, procs
     probe.wait_for(lambda: len(returns) >= episodes, 240, f'{episodes} episode returns')
     assert sim.wait(60) == 0, sim.output()
     assert f'done: {episodes} episodes' in sim.output()
-    assert stats and max(m.data[0] for m in stats) <= 4
+    assert stats and max(m.steps for m in stats) <= 4
     # the same checkpoint, seed and budget in one process
     actor, _ = load_actor(shipped_checkpoint(install))
     stepper = EnvStepper(make_env(TASK), seed=3)
@@ -123,19 +123,23 @@ def _set(probe, node, name, value):
     ).results[0]
 
 
-def _decide(probe, pub, actions, stats, obs, label):
+def _observation(obs, episode, step):
+    return Observation(episode=episode, step=step, observation=[float(x) for x in obs])
+
+
+def _decide(probe, pub, actions, stats, obs, step):
     n = len(stats)
-    pub.publish(array_msg(obs, label))
-    probe.wait_for(lambda: len(stats) > n and len(actions) > n, 60, f'an action for {label}')
+    pub.publish(_observation(obs, 0, step))
+    probe.wait_for(lambda: len(stats) > n and len(actions) > n, 60, f'an action for step {step}')
     return actions[-1], stats[-1]
 
 
 def test_budget_parameters_reset_and_bad_input(install, domain, probe, procs, tmp_path):
-    actions = probe.subscribe(Float64MultiArray, 'action', CONTROL_QOS)
-    stats = probe.subscribe(Float64MultiArray, '/policy_node/reasoning', STATS_QOS)
+    actions = probe.subscribe(Action, 'action', CONTROL_QOS)
+    stats = probe.subscribe(Reasoning, '/policy_node/reasoning', STATS_QOS)
     diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=50))
     metadata = probe.subscribe(String, '/policy_node/metadata', LATCHED_QOS)
-    pub = probe.node.create_publisher(Float64MultiArray, 'observation', CONTROL_QOS)
+    pub = probe.node.create_publisher(Observation, 'observation', CONTROL_QOS)
     # min_steps = max_steps makes every decision use exactly that many steps
     pol = Process(
         install,
@@ -151,9 +155,11 @@ def test_budget_parameters_reset_and_bad_input(install, domain, probe, procs, tm
     meta = json.loads(metadata[-1].data)
     assert (meta['task'], meta['obs_dim'], meta['action_dim']) == (TASK, 4, 1)
     obs = [0.01, -0.02, 0.03, 0.0]
-    action, st = _decide(probe, pub, actions, stats, obs, 'e0s0')
-    assert st.data[0] == 4 and action.layout.dim[0].label == 'e0s0'
-    assert -3.0 <= action.data[0] <= 3.0
+    action, st = _decide(probe, pub, actions, stats, obs, 0)
+    assert st.steps == 4 and (action.episode, action.step, action.reasoning_steps) == (0, 0, 0)
+    assert (st.episode, st.step) == (0, 0) and st.stop in ('max_steps', 'converged')
+    assert st.latency_ms > 0 and st.n_hat > 0
+    assert -3.0 <= action.action[0] <= 3.0
     # invalid values are refused with a reason
     for name, value, reason in (
         ('num_chains', 1, 'num_chains=1 must be >= 2'),
@@ -165,13 +171,13 @@ def test_budget_parameters_reset_and_bad_input(install, domain, probe, procs, tm
         assert not result.successful and reason in result.reason, (name, result.reason)
     # a run-time change of the budget takes effect on the next action (the cap wins over min)
     assert _set(probe, 'policy_node', 'max_steps', 2).successful
-    _, st = _decide(probe, pub, actions, stats, obs, 'e0s1')
-    assert st.data[0] == 2
+    _, st = _decide(probe, pub, actions, stats, obs, 1)
+    assert st.steps == 2
     # ~/reset re-draws the memory
-    generation = stats[-1].data[3]
+    generation = stats[-1].memory_generation
     assert probe.call(Trigger, '/policy_node/reset', Trigger.Request()).success
-    _, st = _decide(probe, pub, actions, stats, obs, 'e0s2')
-    assert st.data[3] == generation + 1
+    _, st = _decide(probe, pub, actions, stats, obs, 2)
+    assert st.memory_generation == generation + 1
     # bad observations: counted, never acted on, the node stays up
 
     def diag_value(key):
@@ -183,7 +189,7 @@ def test_budget_parameters_reset_and_bad_input(install, domain, probe, procs, tm
 
     n_actions = len(actions)
     for i, bad in enumerate(([1.0, 2.0], [float('nan'), 0.0, 0.0, 0.0])):
-        pub.publish(array_msg(bad, f'e0s{3 + i}'))  # keep-last 1: one at a time
+        pub.publish(_observation(bad, 0, 3 + i))  # keep-last 1: one at a time
         probe.wait_for(
             lambda: diag_value('rejected_observations') == str(i + 1),
             60,
@@ -202,8 +208,8 @@ def test_budget_parameters_reset_and_bad_input(install, domain, probe, procs, tm
     log = pol.output()
     assert 'observation has 2 values, the policy expects 4' in log
     assert 'observation[0] = nan is not finite' in log
-    _, st = _decide(probe, pub, actions, stats, obs, 'e0s5')
-    assert pol.alive() and all(np.isfinite(a.data).all() for a in actions)
+    _, st = _decide(probe, pub, actions, stats, obs, 5)
+    assert pol.alive() and all(np.isfinite(a.action).all() for a in actions)
 
 
 def test_checkpoints_missing_mismatched_and_announced(install, domain, probe, procs, tmp_path):
@@ -253,32 +259,36 @@ def _train(out, task):
 
 
 def test_sim_bridge_clips_and_rejects_bad_actions(install, domain, probe, procs, tmp_path):
-    observations = probe.subscribe(Float64MultiArray, 'observation', CONTROL_QOS)
-    records = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=100))
-    act = probe.node.create_publisher(Float64MultiArray, 'action', CONTROL_QOS)
+    observations = probe.subscribe(Observation, 'observation', CONTROL_QOS)
+    records = probe.subscribe(Transition, 'transition', rclpy.qos.QoSProfile(depth=100))
+    act = probe.node.create_publisher(Action, 'action', CONTROL_QOS)
     sim = Process(
         install, 'sim_bridge', {'env': TASK, 'action_timeout_ms': 600000.0}, domain, tmp_path
     )
     procs.append(sim)
     probe.wait_for(lambda: observations, 120, 'the first observation')
+    first = observations[0]
+    assert (first.episode, first.step, len(first.observation)) == (0, 0, 4)
+    assert (first.header.stamp.sec, first.header.stamp.nanosec) == (0, 0)  # sim time 0
     for i, value in enumerate(([10.0], [float('nan')], [0.5, 0.5], [0.25])):
-        label = observations[-1].layout.dim[0].label
+        last = observations[-1]
         n, m = len(records), len(observations)
-        act.publish(array_msg(value, label))
-        # the transition, then the next observation (whose label the next action must echo)
+        act.publish(Action(header=last.header, episode=last.episode, step=last.step,
+                           action=value))
+        # the transition, then the next observation (whose episode and step the next action
+        # must echo)
         probe.wait_for(
             lambda: len(records) > n and len(observations) > m,
             60,
             f'the transition and observation after action {i}',
         )
-    applied = [r.data[4] for r in records[:4]]  # InvertedPendulum: obs 4, then the action
+    applied = [r.action[0] for r in records[:4]]
     assert applied == [3.0, 0.0, 0.0, 0.25]
     log = sim.output()
     assert 'clipped' in log and 'is not finite' in log and 'action has 2 values' in log
-    assert [d.label for d in records[0].layout.dim] == list(transition.FIELDS)
-    decoded = transition.decode(records[0].layout.dim, records[0].data)
+    decoded = transition.from_message(records[0])
     assert decoded.action.tolist() == [3.0] and (decoded.episode, decoded.step) == (0, 0)
-    rows = [transition.decode(r.layout.dim, r.data) for r in records[:4]]
+    rows = [transition.from_message(r) for r in records[:4]]
     index = [(t.episode, t.step, t.terminated or t.truncated) for t in rows]
     for (ep, st, done), (ep2, st2, _) in zip(index, index[1:]):
         assert (ep2, st2) == ((ep + 1, 0) if done else (ep, st + 1))
@@ -287,7 +297,7 @@ def test_sim_bridge_clips_and_rejects_bad_actions(install, domain, probe, procs,
 def test_realtime_dm_control_holds_the_safe_action_without_a_policy(
     install, domain, probe, procs, tmp_path
 ):
-    records = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=100))
+    records = probe.subscribe(Transition, 'transition', rclpy.qos.QoSProfile(depth=100))
     clock = probe.subscribe(Clock, '/clock', rclpy.qos.QoSProfile(depth=100))
     sim = Process(
         install,
@@ -298,9 +308,9 @@ def test_realtime_dm_control_holds_the_safe_action_without_a_policy(
     )
     procs.append(sim)
     probe.wait_for(lambda: len(records) >= 20 and clock, 120, '20 real-time steps')
-    first = transition.decode(records[0].layout.dim, records[0].data)
+    first = transition.from_message(records[0])
     assert first.action.tolist() == [0.0]  # the middle of [-1, 1]: the safe action
-    steps = [transition.decode(r.layout.dim, r.data).step for r in records[:20]]
+    steps = [transition.from_message(r).step for r in records[:20]]
     assert steps == list(range(steps[0], steps[0] + 20))
     assert clock[-1].clock.nanosec % 10_000_000 == 0  # cartpole's 10 ms control period
     assert 'no action arrived in time' in sim.output()
@@ -327,10 +337,10 @@ def test_a_swap_replaces_the_weights_and_keeps_memories_and_n_hat(
         fixed.policy.body.bias[-1][..., 0] = math.atanh(0.5)
         fixed.policy.body.bias[-1][..., 1] = -10.0
     fixed = save_checkpoint(tmp_path / 'fixed', fixed)
-    actions = probe.subscribe(Float64MultiArray, 'action', CONTROL_QOS)
+    actions = probe.subscribe(Action, 'action', CONTROL_QOS)
     diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=50))
     metadata = probe.subscribe(String, '/policy_node/metadata', LATCHED_QOS)
-    pub = probe.node.create_publisher(Float64MultiArray, 'observation', CONTROL_QOS)
+    pub = probe.node.create_publisher(Observation, 'observation', CONTROL_QOS)
     announce = probe.node.create_publisher(String, 'checkpoint', LATCHED_QOS)
     procs.append(Process(install, 'policy_node', {'mode': 'explore', 'checkpoint': str(first)},
                          domain, tmp_path))
@@ -342,12 +352,15 @@ def test_a_swap_replaces_the_weights_and_keeps_memories_and_n_hat(
         for _ in range(n):
             obs, i = rng.normal(0.0, 0.1, 4), next(step)
             k = len(actions)
-            pub.publish(array_msg(obs, transition.tag(0, i)))
+            msg = _observation(obs, 0, i)
+            msg.header.stamp.sec, msg.header.stamp.nanosec = i, 7  # echoed on the action
+            pub.publish(msg)
             probe.wait_for(lambda: len(actions) > k, 60, f'the action for step {i}')
             want, info = reference.act(obs, 'explore', min_steps=2, threshold=1.1)
             got = actions[-1]
-            assert np.array_equal(got.data, want), (i, got.data, want)
-            assert got.layout.dim[0].label == f'e0s{i}/k{info.steps}'
+            assert np.array_equal(got.action, want), (i, got.action, want)
+            assert (got.episode, got.step, got.reasoning_steps) == (0, i, info.steps)
+            assert (got.header.stamp.sec, got.header.stamp.nanosec) == (i, 7)
 
     def swap(path):
         announce.publish(String(data=str(path)))
@@ -362,7 +375,7 @@ def test_a_swap_replaces_the_weights_and_keeps_memories_and_n_hat(
     swap(fixed)
     assert reference.take_weights(load_actor(fixed)[0])
     decide(15)  # the new weights are in use
-    assert np.allclose([a.data[0] for a in actions[-15:]], 1.5, atol=1e-3)
+    assert np.allclose([a.action[0] for a in actions[-15:]], 1.5, atol=1e-3)
 
     def policy_status():
         return diagnostic_values(diags, 'policy_node: policy')

@@ -22,6 +22,7 @@ from mcap_ros2.decoder import DecoderFactory
 import pytest
 import rclpy.qos
 from rosbags.highlevel import AnyReader
+from sspg_interfaces.msg import Transition
 from sspg_ros.data.bag.rosbag2 import TopicInfo
 from sspg_ros.data.bag.writer import BagWriter
 from std_msgs.msg import Float64MultiArray, String
@@ -43,7 +44,7 @@ def _slow_bag(path, messages=900):
 
 def _start_all(install, domain, probe, procs, tmp_path):
     """Start the five nodes and wait until each is at work; return {name: Process}."""
-    transitions = probe.subscribe(Float64MultiArray, 'transition', QOS)
+    transitions = probe.subscribe(Transition, 'transition', QOS)
     played = probe.subscribe(String, 'played', QOS)
     progress = probe.subscribe(Float64MultiArray, 'learner_progress',
                                rclpy.qos.QoSProfile(
@@ -81,7 +82,7 @@ def _check_bag(bag):
         with open(f, 'rb') as fh:
             for _, channel, _, msg in make_reader(
                     fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
-                n_mcap += channel.topic == '/transition' and len(msg.data) > 0
+                n_mcap += channel.topic == '/transition' and len(msg.action) > 0
     assert n_rosbags > 0 and n_rosbags == n_mcap, (n_rosbags, n_mcap)
 
 

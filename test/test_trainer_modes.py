@@ -5,10 +5,12 @@ trainer_node's modes without ROS: ingest decisions, live ordering, pacing, saves
 recording stand-in for the node (``Hooks``) on bags written by mcap-ros2-support.
 """
 
+import dataclasses
 import json
 from types import SimpleNamespace
 
 import pytest
+from sspg_interfaces.msg import Transition as TransitionMsg
 from sspg_ros.config import agent_config, AGENTS, Config, load_config
 from sspg_ros.data import trainer_modes, transition
 from sspg_ros.data.pacing import parse_progress
@@ -75,12 +77,9 @@ def _ran(tmp_path, mode, cfg=None, **kw):
 
 
 def _records(n, seed=0):
+    """Return n typed transition records, as trainer_node receives them on 'transition'."""
     _, data = _random_transitions(BANDIT, n, seed)
-    out = []
-    for t in data:
-        dims, values = transition.encode(t)
-        out.append(([SimpleNamespace(label=a, size=b, stride=c) for a, b, c in dims], values))
-    return out
+    return [transition.to_message(t, TransitionMsg(), 1000 * i) for i, t in enumerate(data)]
 
 
 def _run(s, ticks=1000):
@@ -250,19 +249,19 @@ def test_live_records_before_the_environment_wait_for_it_in_order(tmp_path):
     s.start()
     assert node.reports[-1]['transitions'] == 0 and node.reports[-1]['paid_step'] == -1
     records = _records(12)
-    for dims, data in records[:8]:
-        s.on_transition(dims, data)
+    for record in records[:8]:
+        s.on_transition(record)
     assert len(s.early) == 8 and s.feed.learner is None
     assert node.lines('info') == ["transitions wait for the 'environment' record to name the task"]
     s.on_environment(_env_record())
     assert not s.early and s.feed.learner.schedule.transitions == 8
-    for dims, data in records[8:]:
-        s.on_transition(dims, data)
+    for record in records[8:]:
+        s.on_transition(record)
     lr = s.feed.learner
     assert lr.schedule.transitions == 12
     assert lr.num_updates == 12 - 5 + 1 and lr.schedule.budget == 0  # each paid as it came
     last = records[-1]
-    t = transition.decode(*last)
+    t = transition.from_message(last)
     assert node.reports[-1]['paid_episode'] == t.episode
     assert node.reports[-1]['paid_step'] == t.step
     assert node.reports[-1]['updates'] == node.reports[-1]['earned'] == 8
@@ -272,8 +271,8 @@ def test_live_records_before_the_environment_wait_for_it_in_order(tmp_path):
 def test_live_keeps_at_most_the_early_limit(tmp_path, monkeypatch):
     monkeypatch.setattr(trainer_modes, 'EARLY_LIMIT', 3)
     s, _ = _session(tmp_path, Mode.LIVE)
-    for dims, data in _records(5):
-        s.on_transition(dims, data)
+    for record in _records(5):
+        s.on_transition(record)
     assert len(s.early) == 3
 
 
@@ -298,21 +297,29 @@ def test_live_refused_records_are_counted_and_paid_for(tmp_path):
     now = [0.0]
     s, node = _session(tmp_path, Mode.LIVE, learning_starts=100, clock=lambda: now[0])
     s.on_environment(_env_record())
-    dims, data = _records(1)[0]
-    s.on_transition(dims, list(data)[:-1])  # undecodable: no tag to pay for
-    s.on_transition(dims, list(data)[:-1])  # throttled
+    good = _records(1)[0]
+    t = transition.from_message(good)
+    nan = transition.to_message(dataclasses.replace(t, step=3), TransitionMsg(), 0)
+    nan.reward = float('nan')
+    s.on_transition(nan)  # undecodable: refused, but its tag is paid for
+    assert s.rejected_live == 1 and node.reports[-1]['paid_step'] == 3
+    short = transition.to_message(dataclasses.replace(t, step=4), TransitionMsg(), 0)
+    short.next_observation = short.next_observation[:-1]
+    s.on_transition(short)  # throttled
     assert s.rejected_live == 2 and len(node.lines('error')) == 1
-    assert node.lines('error')[0].startswith("topic 'transition': ")
-    t = transition.decode(dims, data)
+    assert node.lines('error')[0] == \
+        "topic 'transition': transition field 'reward' holds non-finite values"
+    assert node.reports[-1]['paid_step'] == 4
     bad = transition.Transition([0.0] * 5, t.action, t.reward, [0.0] * 5, t.terminated,
                                 t.truncated, 0, 9)
-    bdims, bdata = transition.encode(bad)
-    other = [SimpleNamespace(label=a, size=b, stride=c) for a, b, c in bdims]
-    s.on_transition(other, bdata)  # wrong sizes: refused, still paid for
+    s.on_transition(transition.to_message(bad, TransitionMsg(), 0))  # wrong sizes: refused
     assert s.rejected_live == 3 and node.reports[-1]['paid_step'] == 9
     now[0] = 10.0
-    s.on_transition(dims, list(data)[:-1])  # the throttle's period is over
+    s.on_transition(short)  # the throttle's period is over
     assert len(node.lines('error')) == 3
+    n = len(t.observation)
+    assert node.lines('error')[-1].endswith(
+        f'observation size {n} != next_observation size {n - 1}')
 
 
 def test_no_actor_loss_is_said_before_the_first_actor_update(tmp_path):
@@ -330,8 +337,8 @@ def test_diagnostics_before_and_after_learning(tmp_path):
     v = s.diagnostic_values()
     assert v['updates'] == 0 and v['n_hat'] == 'nan' and v['device'] == ''
     s.on_environment(_env_record())
-    for dims, data in _records(20):
-        s.on_transition(dims, data)
+    for record in _records(20):
+        s.on_transition(record)
     v = s.diagnostic_values()
     assert v['updates'] == 20 and v['ratio'] == '1.0000' and v['device'] == 'cpu'
     assert 'critic_loss' in v

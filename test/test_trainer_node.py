@@ -14,6 +14,7 @@ from types import SimpleNamespace
 from diagnostic_msgs.msg import DiagnosticArray
 from harness import diagnostic_values, Process
 import rclpy.qos
+from sspg_interfaces.msg import Transition as TransitionMsg
 from sspg_ros.config import load_config
 from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.core.learner import Learner
@@ -77,7 +78,7 @@ def test_continuous_mode_closes_the_online_loop(install, domain, probe, procs, t
     bags = tmp_path / 'live'
     announced = probe.subscribe(String, 'checkpoint', LATCHED_QOS)
     meta = probe.subscribe(String, '/policy_node/metadata', LATCHED_QOS)
-    live = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
+    live = probe.subscribe(TransitionMsg, 'transition', rclpy.qos.QoSProfile(depth=1000))
     probe.subscribe(Float64, 'episode_return', rclpy.qos.QoSProfile(depth=100))
     procs.append(Process(
         install, 'policy_node', {'max_steps': 2, 'checkpoint': _ip(install)}, domain, tmp_path
@@ -119,7 +120,7 @@ def test_n_hat_reaches_the_learner_with_the_recorded_experience(
     cfg = load_config(_preset(install))
     fresh = Learner(cfg, make_env(TASK).spec).save(tmp_path / 'fresh')  # N̂ = initial_steps
     bag = tmp_path / 'bags' / 'explore'
-    live = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
+    live = probe.subscribe(TransitionMsg, 'transition', rclpy.qos.QoSProfile(depth=1000))
     lengths = probe.subscribe(Int32, 'episode_length', rclpy.qos.QoSProfile(depth=100))
     diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=100))
     procs.append(Process(install, 'policy_node', {'mode': 'explore', 'checkpoint': str(fresh)},
@@ -158,7 +159,7 @@ def test_n_hat_reaches_the_learner_with_the_recorded_experience(
     feed = BagFeed(cfg, tmp_path / 'learner', log=lambda _: None)
     assert sum(feed.ingest(f) for f in files) == total
     assert len(files) >= 2 and feed.summary.missing == 0  # episodes continue across split files
-    steps = [transition.decode(m.layout.dim, m.data).reasoning_steps for m in live]
+    steps = [transition.from_message(m).reasoning_steps for m in live]
     assert all(k >= 2 for k in steps)  # adaptive exploration decisions: k >= min_steps
     assert feed.learner.steps.mean == node_n_hat != cfg.reasoning.initial_steps
     assert feed.learner.steps.train_length == math.ceil(node_n_hat)
@@ -168,7 +169,7 @@ def test_sim_bridge_waits_for_the_learner_and_not_without_pacing(
     install, domain, probe, procs, tmp_path
 ):
     """The probe plays a deliberately slow learner: the simulator steps only as it pays."""
-    records = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
+    records = probe.subscribe(TransitionMsg, 'transition', rclpy.qos.QoSProfile(depth=1000))
     diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=100))
     progress = probe.node.create_publisher(Float64MultiArray, 'learner_progress', LATCHED_QOS)
     tracker = PaidTracker()
@@ -189,7 +190,7 @@ def test_sim_bridge_waits_for_the_learner_and_not_without_pacing(
     probe.wait_for(lambda: len(diags) >= seen + 2, 30, 'two more diagnostics')
     assert len(records) == 1 and diagnostic_values(diags, SIM)['paced'] == 'True'
     for i in range(1, 20):  # each payment releases exactly one more step
-        t = transition.decode(records[-1].layout.dim, records[-1].data)
+        t = transition.from_message(records[-1])
         tracker.received((t.episode, t.step), i)
         tracker.advance(i)
         report(i)
@@ -211,7 +212,7 @@ def test_live_trainer_sets_the_pace_and_holds_the_ratio(install, domain, probe, 
     """The online loop in miniature: updates / earned stays >= 0.9 at every report."""
     reports = probe.subscribe(Float64MultiArray, 'learner_progress',
                               rclpy.qos.QoSProfile(depth=10000))
-    live = probe.subscribe(Float64MultiArray, 'transition', rclpy.qos.QoSProfile(depth=1000))
+    live = probe.subscribe(TransitionMsg, 'transition', rclpy.qos.QoSProfile(depth=1000))
     diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=100))
     starts = 300
     trainer = Process(install, 'trainer_node',

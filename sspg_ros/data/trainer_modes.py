@@ -131,7 +131,7 @@ class TrainerSession:
         self.paid = PaidTracker()
         self.rejected_live = 0
         self.live_spec: EnvSpec | None = None
-        self.early: list[tuple[Any, Any]] = []
+        self.early: list[Any] = []
         self._said: dict[str, float] = {}
 
     def due(self, kind: str, period_s: float) -> bool:
@@ -217,38 +217,44 @@ class TrainerSession:
             return
         self.live_spec = spec
         early, self.early = self.early, []
-        for dims, data in early:  # the records that came before the task was known, in order
-            self.on_transition(dims, data)
+        for record in early:  # the records that came before the task was known, in order
+            self.on_transition(record)
 
-    def on_transition(self, dims: Sequence[Any], data: Sequence[float]) -> None:
-        """Add a live record (layout dims, data) to the learner; pay for it as updates run."""
+    def on_transition(self, record: Any) -> None:
+        """
+        Add a live record to the learner; pay for it as updates run.
+
+        ``record``: an ``sspg_interfaces/msg/Transition`` (read by attribute name,
+        ``transition.from_message``), as sim_bridge publishes it on 'transition'.
+        """
         spec = self.live_spec or self.fallback
         if spec is None:  # DDS delivers topics independently: the latched record may come later
             if len(self.early) < EARLY_LIMIT:
-                self.early.append((dims, data))
+                self.early.append(record)
             if self.due('early', 5.0):
                 self.log.info("transitions wait for the 'environment' record to name the task")
             return
+        tag = (int(record.episode), int(record.step))  # typed: readable even if the rest is not
         try:
-            t = transition.decode(dims, data)
-        except SspgError as e:  # no tag to pay for: a pacing simulator times out once
+            t = transition.from_message(record)
+        except SspgError as e:  # refused, but paid for: nothing waits on it
             self.rejected_live += 1
             if self.due('undecodable', 5.0):
                 self.log.error(f"topic 'transition': {e}")
-            return
-        try:
-            self.feed.add_live(t, spec, "topic 'transition'")
-        except SspgError as e:  # refused, but paid for: nothing waits on it
-            self.rejected_live += 1
-            if self.due('refused', 5.0):
-                self.log.error(str(e))
+        else:
+            try:
+                self.feed.add_live(t, spec, "topic 'transition'")
+            except SspgError as e:  # refused, but paid for: nothing waits on it
+                self.rejected_live += 1
+                if self.due('refused', 5.0):
+                    self.log.error(str(e))
         lr = self.feed.learner
         if lr is None:
-            self.paid.received((t.episode, t.step), 0)
+            self.paid.received(tag, 0)
             if self.paid.advance(0):
                 self.report_progress()
             return
-        self.paid.received((t.episode, t.step), lr.num_updates + lr.schedule.budget)
+        self.paid.received(tag, lr.num_updates + lr.schedule.budget)
         if lr.schedule.budget:  # run what it earned now: the simulator is waiting for it
             self.train()
         elif self.paid.advance(lr.num_updates):

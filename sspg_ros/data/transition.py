@@ -1,7 +1,18 @@
 """
-The per-step transition record: a self-describing Float64MultiArray (ROS-free codec).
+The per-step transition record, ROS-free: the typed record, and the labelled one of old bags.
 
-``layout.dim`` names consecutive slices of ``data``, in this order:
+Since issue 30 the record is ``sspg_interfaces/msg/Transition`` (``TYPE``): named fields for
+(s, a, r, s′, terminated, truncated), the ``episode`` and ``step`` indices, and
+``reasoning_steps``.
+``to_message`` fills one from a ``Transition`` and ``from_message`` validates one back, both by
+attribute name, so this module needs neither rclpy nor the generated classes (the caller passes
+the message). A pixel task's ``Transition`` carries the stamps of the frames of s and s′ as
+``[sec, nanosec]`` in ``observation`` and ``next_observation``; its typed record carries them in
+``observation_frame`` and ``next_observation_frame``, with both arrays empty.
+
+Bags recorded before issue 30 hold a self-describing ``std_msgs/msg/Float64MultiArray``
+(``LEGACY_TYPE``), which still decodes (``Layout``, ``decode``; ``encode`` writes it for tests).
+Its ``layout.dim`` names consecutive slices of ``data``, in this order:
 ``observation[n]``, ``action[d]``, ``reward[1]``, ``next_observation[n]``, ``terminated[1]``,
 ``truncated[1]``, ``episode[1]``, ``step[1]`` and, since records carry N̂'s input,
 ``reasoning_steps[1]``. Any MCAP reader can rebuild (s, a, r, s′, terminated, truncated) exactly;
@@ -19,6 +30,7 @@ of an observation's only dim; a policy echoes it in the label of its action, fol
 
 from __future__ import annotations
 
+import array
 from dataclasses import dataclass
 import math
 from typing import Any, Sequence
@@ -38,6 +50,10 @@ FIELDS = (
     'reasoning_steps',
 )
 BASE_FIELDS = FIELDS[:-1]  # the layout of records written before reasoning_steps
+TYPE = 'sspg_interfaces/msg/Transition'  # the record (issue 30 on)
+LEGACY_TYPE = 'std_msgs/msg/Float64MultiArray'  # the labelled record of older bags
+EPISODE_TYPE = 'sspg_interfaces/msg/EpisodeEvent'  # sim_bridge's 'episode' topic
+NS = 1_000_000_000
 
 
 class TransitionError(SspgError, ValueError):
@@ -134,6 +150,116 @@ def decode(dims: Sequence[Any], data: Sequence[float]) -> Transition:
     """Rebuild a Transition from layout dims (objects with .label and .size) and data."""
     layout = Layout([d.label for d in dims], [d.size for d in dims])
     return layout.split(np.asarray(data, dtype=np.float64))
+
+
+def _floats(name: str, values: Any) -> np.ndarray:
+    x = np.asarray(values, np.float64).ravel()
+    if not np.isfinite(x).all():
+        raise TransitionError(f'transition field {name!r} holds non-finite values')
+    return x
+
+
+def from_fields(
+    observation: Any,
+    action: Any,
+    reward: float,
+    next_observation: Any,
+    frames: tuple[tuple[int, int], tuple[int, int]],
+    terminated: bool,
+    truncated: bool,
+    episode: int,
+    step: int,
+    reasoning_steps: int,
+) -> Transition:
+    """
+    Validate a typed record's fields into a Transition; refuse what cannot be one, by field.
+
+    ``frames`` are the (sec, nanosec) stamps of ``observation_frame`` and
+    ``next_observation_frame``; a record whose observation arrays are both empty is a pixel
+    task's, and its Transition names those frames as ``[sec, nanosec]``.
+    """
+    obs = _floats('observation', observation)
+    nxt = _floats('next_observation', next_observation)
+    if len(obs) != len(nxt):
+        raise TransitionError(f'observation size {len(obs)} != next_observation size {len(nxt)}')
+    act = _floats('action', action)
+    if not len(act):
+        raise TransitionError("transition field 'action' is empty")
+    if not math.isfinite(reward):
+        raise TransitionError("transition field 'reward' holds non-finite values")
+    if not len(obs):  # a pixel task's record: the frames' stamps
+        obs = np.array(frames[0], np.float64)
+        nxt = np.array(frames[1], np.float64)
+    return Transition(obs, act, float(reward), nxt, bool(terminated), bool(truncated),
+                      int(episode), int(step), int(reasoning_steps))
+
+
+def _stamp(msg: Any) -> tuple[int, int]:
+    return int(msg.sec), int(msg.nanosec)
+
+
+def from_message(msg: Any) -> Transition:
+    """Validate a typed record (an ``sspg_interfaces/msg/Transition``, by attribute) back."""
+    return from_fields(
+        msg.observation, msg.action, msg.reward, msg.next_observation,
+        (_stamp(msg.observation_frame), _stamp(msg.next_observation_frame)),
+        msg.terminated, msg.truncated, msg.episode, msg.step, msg.reasoning_steps,
+    )
+
+
+def _set_stamp(msg: Any, ns: int) -> None:
+    msg.sec, msg.nanosec = divmod(int(ns), NS)
+
+
+def _doubles(values: Any) -> array.array:
+    out = array.array('d')
+    out.frombytes(np.ascontiguousarray(values, np.float64).ravel().tobytes())
+    return out
+
+
+def frame_ns(ref: Sequence[float]) -> int:
+    """Return the stamp in ns of a pixel Transition's ``[sec, nanosec]`` frame reference."""
+    if len(ref) != 2:
+        raise TransitionError(f'a frame reference is [sec, nanosec], got {len(ref)} values')
+    return int(ref[0]) * NS + int(ref[1])
+
+
+def to_message(
+    t: Transition, msg: Any, stamp_ns: int, pixels: bool = False, actor: str = ''
+) -> Any:
+    """
+    Fill ``msg`` (a new ``sspg_interfaces/msg/Transition``) from ``t``; return it.
+
+    ``stamp_ns``: the simulation time at the end of the step (``header.stamp``). ``pixels``: ``t``
+    names its frames as ``[sec, nanosec]``, which go to ``observation_frame`` and
+    ``next_observation_frame`` (the arrays stay empty). A missing ``reasoning_steps`` is 0.
+    """
+    _set_stamp(msg.header.stamp, stamp_ns)
+    msg.actor = actor
+    msg.episode, msg.step = int(t.episode), int(t.step)
+    if pixels:
+        _set_stamp(msg.observation_frame, frame_ns(t.observation))
+        _set_stamp(msg.next_observation_frame, frame_ns(t.next_observation))
+    else:
+        msg.observation = _doubles(t.observation)
+        msg.next_observation = _doubles(t.next_observation)
+    msg.action = _doubles(t.action)
+    msg.reward = float(t.reward)
+    msg.terminated, msg.truncated = bool(t.terminated), bool(t.truncated)
+    msg.reasoning_steps = int(t.reasoning_steps or 0)
+    return msg
+
+
+def episode_message(
+    msg: Any, stamp_ns: int, episode: int, length: int, episode_return: float,
+    terminated: bool, truncated: bool, actor: str = '',
+) -> Any:
+    """Fill ``msg`` (a new ``sspg_interfaces/msg/EpisodeEvent``); return it."""
+    _set_stamp(msg.header.stamp, stamp_ns)
+    msg.actor, msg.episode, msg.length = actor, int(episode), int(length)
+    msg.episode_return = float(episode_return)
+    msg.terminated, msg.truncated = bool(terminated), bool(truncated)
+    return msg
 
 
 def tag(episode: int, step: int) -> str:

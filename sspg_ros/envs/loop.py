@@ -8,7 +8,8 @@ comes in as arguments (``now``, from ``time.perf_counter``), so every rule is un
 DDS (test/test_sim_loop.py).
 
 - **Lockstep** (the default): an observation goes out tagged with its (episode, step); the step is
-  taken when the action for that tag arrives, or with the safe action after ``timeout_s``. Until
+  taken when the action echoing that tag arrives (an action for another tag is stale: counted and
+  dropped), or with the safe action after ``timeout_s``. Until
   the first action arrives the observation is re-sent every 0.25 s (DDS discovery is asymmetric).
 - **Real time**: a step every period with the newest action; an action that came later than one
   period is counted ``late``.
@@ -40,7 +41,7 @@ class Outbox(Protocol):
     """Where a ``SimLoop`` sends what must go out (sim_bridge publishes it)."""
 
     def observation(self, tag: Tag, obs: np.ndarray, stamp_ns: int) -> None:
-        """Send the observation for ``tag`` (pixels: a frame stamped ``stamp_ns``)."""
+        """Send the observation for ``tag`` at sim time ``stamp_ns`` (pixels: its frame's)."""
 
     def last_frame(self, frame: np.ndarray, stamp_ns: int) -> None:
         """Pixels: an episode's last frame, for recorders only."""
@@ -102,8 +103,13 @@ class SimLoop:
 
     def publish_observation(self, now: float) -> None:
         """Send the current observation; its action is awaited from ``now``."""
-        self.out.observation(self.tag, self.sim.obs, self.obs_ns)
+        self.send_observation()
         self.waiting_since = now
+
+    def send_observation(self) -> None:
+        """Send the current observation, stamped with its sim time (pixels: its frame's)."""
+        self.out.observation(self.tag, self.sim.obs,
+                             self.obs_ns if self.pixels else self.sim_time_ns)
 
     def lockstep_tick(self, now: float, ready: bool, learner_present: bool) -> None:
         """
@@ -137,7 +143,13 @@ class SimLoop:
             self.step(None, 0, now)
 
     def on_action(self, tag: Tag | None, action: Sequence[float], steps: int, now: float) -> None:
-        """Lockstep: step on the action for the current observation; real time: keep it."""
+        """
+        Lockstep: step on the action for the current observation; real time: keep it.
+
+        ``tag`` is the (episode, step) the action echoes (None: it names none, a robot command's
+        case, and answers whatever is current); ``steps`` is its decision's reasoning-step
+        count when that decision updated N̂ (0 otherwise), carried into the transition record.
+        """
         if self.mode == 'realtime':
             self.latest, self.latest_steps = list(action), steps
             if self.sent is not None and tag == self.sent[0] and not self.fresh:
@@ -211,7 +223,7 @@ class SimLoop:
                                        'starts')
             self.restart_episode(now)
             if self.mode == 'realtime':  # lockstep's restart sent the new observation already
-                self.out.observation(self.tag, self.sim.obs, self.obs_ns)
+                self.send_observation()
                 self.sent, self.fresh = (self.tag, self.clock()), False
             return
         self.steps += 1
@@ -238,7 +250,7 @@ class SimLoop:
                 else:
                     self.publish_observation(now)
             else:
-                self.out.observation(self.tag, self.sim.obs, self.obs_ns)
+                self.send_observation()
                 self.sent, self.fresh = (self.tag, self.clock()), False
         self.out.step(out, self.sim_time_ns)
         if done:

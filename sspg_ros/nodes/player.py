@@ -4,9 +4,13 @@ player: republish a bag's topics in time order (``ros2 bag play`` where rosbag2 
 ``ros2 run sspg_ros player --ros-args -p bag:=bags/run1 -p topics:="['/observation']"``.
 Messages go out as the recorded CDR bytes, on the recorded topic names, with each topic's recorded
 reliability and durability, spaced by their log times divided by ``rate`` (0: as fast as
-possible). Before playing it waits (up to ``wait_for_subscribers`` seconds) for a subscriber on
-each topic named in ``topics``, so a live policy_node misses nothing. The node exits when the bag
-is played out.
+possible). One exception: a bag recorded before issue 30 holds its transitions as labelled
+``std_msgs/msg/Float64MultiArray`` records; those (the channel whose last name segment is
+``transition``) are decoded and published as the typed ``sspg_interfaces/msg/Transition`` that
+sim_bridge publishes now (header stamp: the log time; ``actor`` ''), so live readers (trainer_node
+``live``) take old bags too. A record that does not decode is skipped and counted. Before
+playing it waits (up to ``wait_for_subscribers`` seconds) for a subscriber on each topic named in
+``topics``, so a live policy_node misses nothing. The node exits when the bag is played out.
 """
 
 from __future__ import annotations
@@ -18,7 +22,10 @@ from mcap.reader import make_reader
 import rclpy
 from rclpy.duration import Duration
 from rclpy.node import Node
+from sspg_interfaces.msg import Transition as TransitionMsg
+from sspg_ros.data import transition
 from sspg_ros.data.bag import rosbag2
+from sspg_ros.data.bag.reader import open_file, TransitionDecoder
 from sspg_ros.data.bag.rosbag2 import BagFormatError
 from sspg_ros.errors import SspgError, UsageError
 from sspg_ros.ros.messages import message_class
@@ -51,6 +58,8 @@ class Player(Node):
         self.files = rosbag2.finished_files(bag)
         self.topics = set(topics)
         self.pubs: dict[str, object] = {}
+        self.legacy: dict[str, tuple[TransitionDecoder, bool]] = {}  # old bags' transitions
+        self.undecodable = 0
         self.sent = 0
         self.exit_code = 0
         self.timer = self.create_timer(0.05, self.start)
@@ -69,8 +78,12 @@ class Player(Node):
                 if schema is None:
                     continue
                 reliable, latched = rosbag2.offered_qos(ch.metadata)
+                name = schema.name
+                if name == transition.LEGACY_TYPE and ch.topic.rsplit('/', 1)[-1] == 'transition':
+                    name = transition.TYPE  # an old bag: played as the typed record
+                    self.legacy[ch.topic] = (TransitionDecoder(), open_file(f, ch.topic).pixels)
                 self.pubs[ch.topic] = self.create_publisher(
-                    message_class(schema.name), ch.topic, qos_profile(1000, reliable, latched)
+                    message_class(name), ch.topic, qos_profile(1000, reliable, latched)
                 )
         deadline = time.monotonic() + self.wait
         for topic in sorted(self.topics):
@@ -111,13 +124,33 @@ class Player(Node):
                         due = t0_wall + (msg.log_time - t0_log) / 1e9 / self.rate
                         while rclpy.ok() and (delay := due - time.monotonic()) > 0:
                             time.sleep(min(delay, 0.05))  # a signal ends playback at once
-                    pub.publish(msg.data)
+                    if channel.topic in self.legacy:
+                        data = self._typed(channel.topic, msg.data, msg.log_time)
+                        if data is None:
+                            continue
+                        pub.publish(data)
+                    else:
+                        pub.publish(msg.data)
                     self.sent += 1
         if not rclpy.ok():  # stopped by a signal: nothing to wait for
             return
         for pub in self.pubs.values():
             pub.wait_for_all_acked(Duration(seconds=10))
-        self.get_logger().info(f'played {self.sent} messages from {len(self.files)} file(s)')
+        skipped = f'; {self.undecodable} undecodable transition(s) skipped' \
+            if self.undecodable else ''
+        self.get_logger().info(
+            f'played {self.sent} messages from {len(self.files)} file(s){skipped}')
+
+    def _typed(self, topic: str, data: bytes, log_time: int) -> TransitionMsg | None:
+        """Return an old bag's labelled transition as the typed record (None: undecodable)."""
+        decoder, pixels = self.legacy[topic]
+        try:
+            return transition.to_message(decoder.decode(data), TransitionMsg(), log_time, pixels)
+        except SspgError as e:
+            self.undecodable += 1
+            if self.undecodable <= 3:
+                self.get_logger().warn(f'{topic}: record at {log_time} skipped: {e}')
+            return None
 
 
 def main(args: list[str] | None = None) -> int:

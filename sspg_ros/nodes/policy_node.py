@@ -41,12 +41,11 @@ from sspg_ros.ros.qos import (
     DIAGNOSTICS_QOS,
     LATCHED_QOS,
     quiet_publisher as quiet,
-    STATS_QOS,
 )
 from sspg_ros.ros.robot_io import EStop, ROBOT_PARAMS, RobotIO, spec_for
 from sspg_ros.ros.run import run_node
-from sspg_ros.ros.vector_io import VectorIO
-from std_msgs.msg import Float64MultiArray, String
+from sspg_ros.ros.vector_io import reasoning_publisher, VectorIO
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
@@ -93,7 +92,7 @@ class PolicyNode(LifecycleNode):
         self.problems: list[str] = []  # robot mode: bad start-up values fail configure
         p = self.p = declare_all(self, PARAMS, self.problems if self.robot else None)
         self.warn, self.graph = Throttle(self), GraphWatch(self)
-        self.stats_pub = quiet(self, Float64MultiArray, '~/reasoning', STATS_QOS)
+        self.stats_pub = reasoning_publisher(self)  # sspg_interfaces/msg/Reasoning
         self.meta_pub = quiet(self, String, '~/metadata', LATCHED_QOS)
         self.diag_pub = quiet(self, DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         self.host: PolicyHost | None = None

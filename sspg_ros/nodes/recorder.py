@@ -32,16 +32,18 @@ from sspg_ros.ros.run import helper_node, run_node
 # The transition record already holds (s, a, r, s', terminated, truncated): recording the
 # observation and action topics too would triple the messages per step (add them to ``topics``
 # to replay them to a live policy_node with the player). A pixel task's records name their frames
-# by stamp: record 'image' with them (docs/nodes.md).
-DEFAULT_TOPICS = ['transition', 'environment', 'episode_return', 'episode_length']
+# by stamp: record 'image' with them (docs/nodes.md). Every type is stored with its full
+# definition (the root .msg, then each nested type once) and its RIHS01 hash, as rosbag2 does.
+DEFAULT_TOPICS = ['transition', 'environment', 'episode', 'episode_return', 'episode_length']
 
 # sspg_ros's own topic contract (docs/nodes.md): these are subscribed at once, before their
 # publishers appear, so a recorder started first misses nothing. Others are discovered.
 KNOWN = {
-    'transition': ('std_msgs/msg/Float64MultiArray', False),
+    'transition': ('sspg_interfaces/msg/Transition', False),  # the typed record (issue 30)
+    'episode': ('sspg_interfaces/msg/EpisodeEvent', False),
     'environment': ('std_msgs/msg/String', True),
-    'observation': ('std_msgs/msg/Float64MultiArray', False),
-    'action': ('std_msgs/msg/Float64MultiArray', False),
+    'observation': ('sspg_interfaces/msg/Observation', False),
+    'action': ('sspg_interfaces/msg/Action', False),
     'reward': ('std_msgs/msg/Float64', False),
     'terminated': ('std_msgs/msg/Bool', False),
     'truncated': ('std_msgs/msg/Bool', False),

@@ -2,10 +2,11 @@
 sim_bridge: a Gymnasium MuJoCo or dm_control task as a ROS 2 environment.
 
 ``ros2 run sspg_ros sim_bridge --ros-args -p env:=InvertedPendulum-v5``. Lockstep mode (default)
-publishes an observation and steps when the action for it arrives (paired by the observation's
-layout label, see ``sspg_ros.data.transition``); real-time mode steps every control period with the
-latest action, as hardware would. The stepping rules are ROS-free (``sspg_ros.envs.loop``), the
-publishers in ``sspg_ros.ros.sim_topics``; topics, parameters and QoS are listed in docs/nodes.md.
+publishes an observation (``sspg_interfaces/msg/Observation``) and steps when the action for it
+arrives (``sspg_interfaces/msg/Action``, paired by its episode and step); real-time mode steps
+every control period with the latest action, as hardware would. The stepping rules are ROS-free
+(``sspg_ros.envs.loop``), the publishers in ``sspg_ros.ros.sim_topics``; topics, parameters and
+QoS are listed in docs/nodes.md.
 ``-p interface:=robot`` makes it a ros2_control MuJoCo robot as well (``sspg_ros.ros.sim_robot``).
 """
 
@@ -21,16 +22,16 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from sspg_interfaces.msg import Action
 from sspg_ros import shipped
 from sspg_ros.config import Config
-from sspg_ros.data import transition
 from sspg_ros.data.pacing import parse_progress
 from sspg_ros.envs import make_env
 from sspg_ros.envs.loop import SimLoop
 from sspg_ros.envs.stepper import EnvStepper
 from sspg_ros.ros.fast_subscription import FastSubscription, spin_ms_descriptor_text
 from sspg_ros.ros.graph import GraphWatch
-from sspg_ros.ros.messages import diagnostics, first_label, status
+from sspg_ros.ros.messages import diagnostics, status, type_name
 from sspg_ros.ros.params import declare_all, Param
 from sspg_ros.ros.qos import check_qos_overrides, CONTROL_QOS, LATCHED_QOS
 from sspg_ros.ros.run import run_node
@@ -65,7 +66,7 @@ PARAMS = (
           'this long (logged)', floats=(0.1, 1e6), live=True),
     Param('observation', 'state', "'state': the task's state vector on 'observation'; "
           "'pixels' (dm_control tasks): each observation is a camera frame on 'image' "
-          "(sensor_msgs/Image, rgb8), and 'observation' carries its stamp",
+          "(sensor_msgs/Image, rgb8), and 'observation' an empty record with its stamp",
           choices=('state', 'pixels')),
     Param('render_size', 84, "pixels: the frame's height and width", ints=(16, 1024)),
     Param('camera', -1, 'pixels: dm_control camera id (-1: 2 for quadruped, else 0)',
@@ -139,10 +140,10 @@ class SimBridge(Node):
         self.create_timer(1.0, self.publish_diagnostics)
         # the action thread starts last, once every attribute it touches exists
         self.actions = FastSubscription(
-            self, Float64MultiArray, 'action', CONTROL_QOS, self.on_action,
+            self, Action, 'action', CONTROL_QOS, self.on_action,
             spin_s=p.spin_ms * 1e-3,
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
-        self.graph.watch(self.actions.sub, ARRAY)
+        self.graph.watch(self.actions.sub, type_name(Action))
         spec = sim.env.spec
         self.get_logger().info(
             f'{p.env}: obs {spec.obs_dim}, action {spec.action_dim}, {p.mode}, seed {p.seed}, '
@@ -206,10 +207,10 @@ class SimBridge(Node):
         self.loop.realtime_tick(time.perf_counter())
 
     @_locked
-    def on_action(self, msg: Float64MultiArray) -> None:
-        """Hand an action and its tag to the loop (lockstep: steps; real time: kept)."""
-        tag, reasoning_steps = transition.parse_decision(first_label(msg))
-        self.loop.on_action(tag, msg.data, reasoning_steps, time.perf_counter())
+    def on_action(self, msg: Action) -> None:
+        """Hand an action and the (episode, step) it echoes to the loop (lockstep: steps)."""
+        self.loop.on_action((msg.episode, msg.step), msg.action, msg.reasoning_steps,
+                            time.perf_counter())
 
     @_locked
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

@@ -5,10 +5,12 @@ trainer_node: learn SSPG from MCAP bags and announce each checkpoint to running 
 One-shot mode trains on the listed bags (directories or .mcap files) and exits; continuous mode
 (``watch_dir``) ingests every .mcap file below it once its writer has closed it, which closes the
 online loop through ROS alone: sim_bridge + policy_node + recorder + trainer_node; ``live`` mode
-learns from the ``transition`` topic as it is published. Each checkpoint's path goes out on the
-latched ``checkpoint`` topic. A file that cannot be used is logged with the reason, counted, and
-skipped; the node stays up. The modes and every decision they make are ROS-free
-(``sspg_ros.data.trainer_modes``); this node holds the parameters, topics, timers and logging.
+learns from the ``transition`` topic (``sspg_interfaces/msg/Transition``) as it is published.
+Each checkpoint's path goes out on the latched ``checkpoint`` topic. Bags hold either the typed
+record or, recorded before issue 30, the labelled one (``sspg_ros.data.bag.reader``). A file
+that cannot be used is logged with the reason, counted, and skipped; the node stays up. The
+modes and every decision they make are ROS-free (``sspg_ros.data.trainer_modes``); this node
+holds the parameters, topics, timers and logging.
 """
 
 from __future__ import annotations
@@ -17,7 +19,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import rclpy
 from rclpy.duration import Duration
 from rclpy.node import Node
+from sspg_interfaces.msg import Transition as TransitionMsg
 from sspg_ros.config import AGENTS
+from sspg_ros.data import transition
 from sspg_ros.data.trainer_modes import build_config, Mode, TrainerSession
 from sspg_ros.envs import make_env
 from sspg_ros.errors import output_dir
@@ -96,8 +100,8 @@ class TrainerNode(Node):
                 String, 'environment', lambda m: self.session.on_environment(m.data),
                 LATCHED_QOS), 'std_msgs/msg/String')
             self.graph.watch(self.create_subscription(
-                Float64MultiArray, 'transition',
-                lambda m: self.session.on_transition(m.layout.dim, m.data), RECORD_QOS), ARRAY)
+                TransitionMsg, 'transition', self.session.on_transition, RECORD_QOS),
+                transition.TYPE)
         self.session.start()
         if mode is not Mode.LIVE:
             self.create_timer(1.0, self.session.scan)

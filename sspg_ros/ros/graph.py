@@ -19,6 +19,10 @@ class GraphWatch:
     of every watched entity; a problem is logged once when it appears, naming the topic, the
     other end's node and the policy at fault, and it stays in ``values()`` (diagnostics) while it
     lasts. ``incompatible_qos_seen`` counts the distinct QoS problems seen since start.
+
+    The lockstep topics are typed (``sspg_interfaces/msg/Observation`` on ``observation``,
+    ``Action`` on ``action``, ``Transition`` on ``transition``): a node still speaking the old
+    untyped ``std_msgs/Float64MultiArray`` records there is reported as a foreign type.
     """
 
     def __init__(self, node: Node) -> None:

@@ -17,12 +17,13 @@ from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
+from sspg_interfaces.msg import EpisodeEvent, Transition as TransitionMsg
+from sspg_interfaces.msg import Observation
 from sspg_ros.data import transition
 from sspg_ros.data.pacing import Tag
-from sspg_ros.envs.loop import stamp_pair
 from sspg_ros.envs.stepper import StepOutcome
 from sspg_ros.ros.graph import GraphWatch
-from sspg_ros.ros.messages import array_msg, labelled_msg, Throttle
+from sspg_ros.ros.messages import doubles, Throttle, type_name
 from sspg_ros.ros.qos import (
     CLOCK_QOS,
     CONTROL_QOS,
@@ -32,7 +33,7 @@ from sspg_ros.ros.qos import (
     quiet_publisher as quiet,
     RECORD_QOS,
 )
-from std_msgs.msg import Bool, Float64, Float64MultiArray, Int32, String
+from std_msgs.msg import Bool, Float64, Int32, String
 
 ARRAY = 'std_msgs/msg/Float64MultiArray'
 
@@ -45,13 +46,16 @@ class SimTopics:
         self.warn = Throttle(node)
         qos = QoSOverridingOptions.with_default_policies()
         pub = node.create_publisher
-        self.obs_pub = graph.watch(
-            pub(Float64MultiArray, 'observation', CONTROL_QOS, qos_overriding_options=qos), ARRAY)
+        self.obs_pub = graph.watch(pub(Observation, 'observation', CONTROL_QOS,
+                                       qos_overriding_options=qos), type_name(Observation))
         # pixels: every frame goes out once, reliably and deep enough for a recorder
         self.image_pub = pub(Image, 'image', RECORD_QOS, qos_overriding_options=qos) \
             if pixels else None
+        # the typed record (sspg_interfaces/msg/Transition, issue 30), and each episode's end
         self.transition_pub = graph.watch(
-            pub(Float64MultiArray, 'transition', RECORD_QOS, qos_overriding_options=qos), ARRAY)
+            pub(TransitionMsg, 'transition', RECORD_QOS, qos_overriding_options=qos),
+            transition.TYPE)
+        self.episode_pub = quiet(node, EpisodeEvent, 'episode', RECORD_QOS)
         self.reward_pub = quiet(node, Float64, 'reward', EVENT_QOS)
         self.terminated_pub = quiet(node, Bool, 'terminated', EVENT_QOS)
         self.truncated_pub = quiet(node, Bool, 'truncated', EVENT_QOS)
@@ -64,17 +68,19 @@ class SimTopics:
 
     def observation(self, tag: Tag, obs: np.ndarray, stamp_ns: int) -> None:
         """
-        Publish an observation tagged with its (episode, step).
+        Publish the ``sspg_interfaces/msg/Observation`` of (episode, step) ``tag``.
 
-        A pixel observation goes out as the frame on 'image' and, on 'observation', a record
-        with the step's tag whose data is that image's stamp [sec, nanosec] (docs/nodes.md).
+        Its header stamp is ``stamp_ns``, the observation's sim time; a pixel observation goes
+        out as the frame on 'image' with that stamp and an empty Observation (the policy pairs
+        the two by it; docs/nodes.md).
         """
-        label = transition.tag(*tag)
+        msg = Observation(episode=tag[0], step=tag[1])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         if self.pixels:
             self.image_pub.publish(self.image_msg(obs, stamp_ns))
-            self.obs_pub.publish(array_msg(stamp_pair(stamp_ns), label))
         else:
-            self.obs_pub.publish(array_msg(obs, label))
+            msg.observation = doubles(obs)
+        self.obs_pub.publish(msg)
 
     def last_frame(self, frame: np.ndarray, stamp_ns: int) -> None:
         """Publish an episode's last frame (recorders only: no observation record names it)."""
@@ -91,9 +97,15 @@ class SimTopics:
         return msg
 
     def step(self, out: StepOutcome, sim_time_ns: int) -> None:
-        """Per-step topics, /clock and the self-describing transition record."""
+        """
+        Per-step topics, /clock and the typed transition record; at an episode's end, 'episode'.
+
+        A pixel task's record names its frames (``observation_frame``, ``next_observation_frame``)
+        and leaves the observation arrays empty; ``actor`` is '' (a single simulator).
+        """
         t = out.transition
-        self.transition_pub.publish(labelled_msg(*transition.encode(t)))
+        self.transition_pub.publish(
+            transition.to_message(t, TransitionMsg(), sim_time_ns, self.pixels))
         self.reward_pub.publish(Float64(data=t.reward))
         self.terminated_pub.publish(Bool(data=t.terminated))
         self.truncated_pub.publish(Bool(data=t.truncated))
@@ -101,6 +113,9 @@ class SimTopics:
         clock.clock.sec, clock.clock.nanosec = divmod(sim_time_ns, 1_000_000_000)
         self.clock_pub.publish(clock)
         if out.episode_return is not None:
+            self.episode_pub.publish(transition.episode_message(
+                EpisodeEvent(), sim_time_ns, t.episode, out.episode_length or 0,
+                out.episode_return, t.terminated, t.truncated))
             self.return_pub.publish(Float64(data=out.episode_return))
             self.length_pub.publish(Int32(data=out.episode_length))
             # at most one line a second: short episodes (an untrained policy) would otherwise cost

@@ -1,13 +1,16 @@
 """
 Read transitions back from MCAP bags (ours, or what ``ros2 bag record -s mcap`` writes).
 
-The transition topic is the one whose last name segment is ``transition`` (type
-``std_msgs/msg/Float64MultiArray``, layout in ``sspg_ros.data.transition``); the optional
-``environment`` topic (``std_msgs/msg/String``, JSON) names the task. A pixel task's records (its
-environment has an ``obs_shape``) name their observations by the stamps of the frames on the
-``image`` topic (``sensor_msgs/msg/Image``, rgb8), which the reader puts back in their place.
-CDR is parsed directly: the layout prefix of a stream rarely changes, so after the first message a
-record costs one ``np.frombuffer``.
+The transition topic is the one whose last name segment is ``transition``; its channel's schema
+name picks the decoder (``make_decoder``): the typed record ``sspg_interfaces/msg/Transition``
+(``TypedDecoder``), or the labelled ``std_msgs/msg/Float64MultiArray`` of bags recorded before
+issue 30 (``TransitionDecoder``), which must keep ingesting (``test/data/labelled_bag``). Both
+are in ``sspg_ros.data.transition``. The optional ``environment`` topic (``std_msgs/msg/String``,
+JSON) names the task. A pixel task's records (its environment has an ``obs_shape``) name their
+observations by the stamps of the frames on the ``image`` topic (``sensor_msgs/msg/Image``,
+rgb8), which the reader puts back in their place. CDR is parsed directly: the shape of a stream's
+records rarely changes (string lengths, array sizes), so after the first message a record costs a
+``struct`` unpack (typed) or a prefix comparison (labelled) and one ``np.frombuffer``.
 
 Nothing is mis-paired: every record is self-contained, and its (episode, step) indices reveal
 lost records (counted as ``missing``) and repeats (skipped). Records that cannot be decoded or hold
@@ -20,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 import json
+import math
 from pathlib import Path
 import struct
 from typing import Any, Iterator
@@ -34,7 +38,9 @@ from sspg_ros.data.bag import rosbag2
 from sspg_ros.data.transition import Transition, TransitionError
 from sspg_ros.errors import SspgError
 
-ARRAY_TYPE = 'std_msgs/msg/Float64MultiArray'
+ARRAY_TYPE = transition.LEGACY_TYPE  # the labelled record of bags from before issue 30
+TYPED_TYPE = transition.TYPE
+RECORD_TYPES = (TYPED_TYPE, ARRAY_TYPE)  # the transition channel's schema names read
 STRING_TYPE = 'std_msgs/msg/String'
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 
@@ -132,6 +138,114 @@ class TransitionDecoder:
         return self._layout.split(x)
 
 
+def _array_start(pos: int, count: int) -> int:
+    """Return where a float64 array's data starts after its size (Fast CDR aligns it if any)."""
+    return _align(pos, 8) if count else pos
+
+
+class TypedLayout:
+    """
+    Byte offsets of one shape of a serialized ``sspg_interfaces/msg/Transition`` (CDR).
+
+    The shape is what moves the fields: the lengths of ``header.frame_id`` and ``actor`` and the
+    sizes of the three arrays. One ``struct.Struct`` reads every scalar, sizes included (which
+    confirm the shape). A state record's arrays are one float64 view from ``observation`` to the
+    end of ``next_observation``: between them lie the ``action`` and ``next_observation`` sizes,
+    each with its padding in one 8-byte slot, and ``reward``. (An empty array's data is not
+    aligned, so a pixel record, whose observation arrays are empty, reads ``action`` alone.)
+    """
+
+    def __init__(self, buf: bytes) -> None:
+        e = _endian(buf)
+        try:
+            (l1,) = struct.unpack_from(e + 'I', buf, 12)
+            actor = _align(16 + l1, 4)
+            (l2,) = struct.unpack_from(e + 'I', buf, actor)
+            index = _align(actor + 4 + l2, 4)
+            (n,) = struct.unpack_from(e + 'I', buf, index + 8)
+            obs = _array_start(index + 12, n)
+            act_size = _align(obs + 8 * n, 4)
+            (d,) = struct.unpack_from(e + 'I', buf, act_size)
+            act = _array_start(act_size + 4, d)
+            reward = _align(act + 8 * d, 8)
+            (n2,) = struct.unpack_from(e + 'I', buf, reward + 8)
+        except struct.error as err:
+            raise TransitionError(f'truncated or malformed Transition ({err})') from None
+        if n != n2:
+            raise TransitionError(f'observation size {n} != next_observation size {n2}')
+        if not d:
+            raise TransitionError("transition field 'action' is empty")
+        nxt = _array_start(reward + 12, n2)
+        frames = _align(nxt + 8 * n2, 4)
+        flags = frames + 16
+        steps = _align(flags + 2, 4)
+        self.end = steps + 4
+        if self.end > len(buf):
+            raise TransitionError(
+                f'Transition of {len(buf)} bytes, its field sizes (observation {n}, action {d}, '
+                f'next_observation {n2}) need {self.end}'
+            )
+        # (offset, format) of every scalar read, in offset order
+        items = [(4, 'iII'), (actor, 'I'), (index, 'III'), (act_size, 'I'), (reward, 'd'),
+                 (reward + 8, 'I'), (frames, 'iIiI'), (flags, 'BB'), (steps, 'I')]
+        fmt, pos = e, 0
+        for off, f in items:
+            fmt += f'{off - pos}x{f}' if off > pos else f
+            pos = off + struct.calcsize('<' + f)
+        self.struct = struct.Struct(fmt)
+        self.shape = (l1, l2, n, d, n2)
+        self.n, self.d = n, d
+        # state: observation .. next_observation as one view; pixels: the action alone
+        self.start, self.span = (obs, 2 * n + d + 3) if n else (act, d)
+        self.dtype = e + 'f8'
+
+
+class TypedDecoder:
+    """Decode ``sspg_interfaces/msg/Transition`` records; validate by field (``from_fields``)."""
+
+    def __init__(self) -> None:
+        self._layout: TypedLayout | None = None
+
+    def decode(self, buf: bytes) -> Transition:
+        """Return the Transition in one serialized typed record."""
+        lay = self._layout
+        v: tuple = ()
+        if lay is not None and len(buf) >= lay.end:
+            v = lay.struct.unpack_from(buf, 0)
+            if (v[2], v[3], v[6], v[7], v[9]) != lay.shape:
+                lay = None
+        else:
+            lay = None
+        if lay is None:
+            lay = self._layout = TypedLayout(buf)
+            v = lay.struct.unpack_from(buf, 0)
+        n, d = lay.n, lay.d
+        x = np.frombuffer(buf, lay.dtype, lay.span, lay.start)
+        if n:
+            obs, act, nxt = x[:n], x[n + 1:n + 1 + d], x[n + d + 3:]
+            parts = (('observation', obs), ('action', act), ('reward', x[n + 1 + d:n + 2 + d]),
+                     ('next_observation', nxt))
+        else:  # a pixel task's record: the frames' stamps stand for the observations
+            act = x
+            obs = np.array(v[10:12], np.float64)
+            nxt = np.array(v[12:14], np.float64)
+            parts = (('action', act), ('reward', np.array(v[8:9])))
+        if not (np.isfinite(x).all() and math.isfinite(v[8])):
+            for name, part in parts:  # the size slots hold padding, which may be anything
+                if not np.isfinite(part).all():
+                    raise TransitionError(f'transition field {name!r} holds non-finite values')
+        return Transition(obs, act, v[8], nxt, bool(v[14]), bool(v[15]), v[4], v[5], v[16])
+
+
+def make_decoder(record_type: str) -> TypedDecoder | TransitionDecoder:
+    """Return a decoder for a transition channel's schema name (``RECORD_TYPES``)."""
+    if record_type == TYPED_TYPE:
+        return TypedDecoder()
+    if record_type == ARRAY_TYPE:
+        return TransitionDecoder()
+    raise BagError(f'transition records of type {record_type!r}: expected one of {RECORD_TYPES}')
+
+
 @dataclass
 class ReadSummary:
     """What reading a set of bags found; the trainer and evaluate report it."""
@@ -174,6 +288,7 @@ class BagFile:
     environment: dict[str, Any] | None
     channel_ids: set[int] = field(default_factory=set)
     image_ids: set[int] = field(default_factory=set)  # pixel bags: the 'image' channel
+    record_type: str = TYPED_TYPE  # the transition channel's schema name (one of RECORD_TYPES)
 
     @property
     def pixels(self) -> bool:
@@ -215,10 +330,11 @@ def open_file(path: Path, topic: str | None = None) -> BagFile:
                     f'{path}: no transition topic{f" {topic!r}" if topic else ""} '
                     f'(topics: {sorted(types)})'
                 )
-            if types[name] != ARRAY_TYPE or channels[name].message_encoding != 'cdr':
+            if types[name] not in RECORD_TYPES or channels[name].message_encoding != 'cdr':
                 raise BagError(
                     f'{path}: topic {name!r} has type {types[name]!r} '
-                    f'({channels[name].message_encoding}); expected {ARRAY_TYPE} (cdr)'
+                    f'({channels[name].message_encoding}); expected {TYPED_TYPE} (or, from '
+                    f'older recordings, {ARRAY_TYPE}) in cdr'
                 )
             env_topic = _pick(types, 'environment', None, path)
             environment = None
@@ -230,7 +346,7 @@ def open_file(path: Path, topic: str | None = None) -> BagFile:
             raise
         raise BagError(f'{path}: not a readable MCAP file ({type(e).__name__}: {e})') from None
     ids = {c.id for c in summary.channels.values() if c.topic == name}
-    bag = BagFile(path, name, environment, ids)
+    bag = BagFile(path, name, environment, ids, record_type=types[name])
     if bag.pixels:
         image_topic = _pick(types, 'image', None, path)
         if image_topic is None or types[image_topic] != IMAGE_TYPE:
@@ -322,7 +438,7 @@ def iter_file(
     names; ``frames`` carries the images of the previous file of the bag (a record can name a
     frame recorded just before a split).
     """
-    decoder = TransitionDecoder()
+    decoder = make_decoder(bag.record_type)
     prev = last if last is not None else []
     frames = {} if frames is None else frames
     try:
