@@ -36,14 +36,15 @@ from types import SimpleNamespace
 
 from _common import colcon_install, next_domain, Probe, Process
 import rclpy.qos
+from sspg_interfaces.msg import LearnerProgress
 from sspg_ros.config import load_config
 from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.core.learner import Learner
-from sspg_ros.data.pacing import parse_progress
+from sspg_ros.data import pacing
 from sspg_ros.envs import make_env
 from sspg_ros.ros.qos import LATCHED_QOS
 from sspg_ros.training import evaluate
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import String
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
@@ -80,7 +81,7 @@ def online_run(install: Path, seed: int, cap: int, work: Path, announce: int) ->
     start = Learner(cfg, make_env(TASK).spec).save(run / 'untrained')
     domain = next_domain()
     probe = Probe(domain)
-    progress = probe.subscribe(Float64MultiArray, 'learner_progress',
+    progress = probe.subscribe(LearnerProgress, 'learner_progress',
                                rclpy.qos.QoSProfile(depth=10))
     announced = probe.subscribe(String, 'checkpoint', LATCHED_QOS)
     procs = [
@@ -104,12 +105,10 @@ def online_run(install: Path, seed: int, cap: int, work: Path, announce: int) ->
         eval_env.reset(seed=seed + 100)
 
         def steps() -> int:
-            f = parse_progress([d.label for d in progress[-1].layout.dim], progress[-1].data)
-            return int(f['transitions']) if f else 0
+            return pacing.from_message(progress[-1])['transitions']
 
         def updates() -> int:
-            f = parse_progress([d.label for d in progress[-1].layout.dim], progress[-1].data)
-            return int(f['updates']) if f else 0
+            return pacing.from_message(progress[-1])['updates']
 
         nxt = cfg.train.eval_every
         while nxt <= cap:

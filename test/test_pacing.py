@@ -1,6 +1,9 @@
 """The pacing protocol without ROS: what the learner reports paid and when the simulator waits."""
 
-from sspg_ros.data.pacing import PaidTracker, parse_progress, PROGRESS_FIELDS, UnpaidWindow
+from rclpy.serialization import deserialize_message, serialize_message
+from sspg_interfaces.msg import LearnerProgress
+from sspg_ros.data import pacing
+from sspg_ros.data.pacing import PaidTracker, PROGRESS_FIELDS, UnpaidWindow
 
 
 def test_paid_moves_only_when_the_earned_updates_have_run():
@@ -12,12 +15,25 @@ def test_paid_moves_only_when_the_earned_updates_have_run():
     assert not tracker.advance(1) and tracker.paid == (0, 0)
     assert tracker.advance(3) and tracker.paid == (0, 1)
     assert tracker.advance(4) and tracker.paid == (0, 2)
-    dims, data = tracker.record(3, 4, 4)
-    assert [d[0] for d in dims] == list(PROGRESS_FIELDS) and dims[0][2] == 5
-    assert parse_progress([d[0] for d in dims], data) == {
-        'transitions': 3.0, 'updates': 4.0, 'earned': 4.0, 'paid_episode': 0.0, 'paid_step': 2.0,
-    }
-    assert parse_progress(['x'], [1.0]) is None
+    record = tracker.record(3, 4, 4)
+    assert record == {'transitions': 3, 'updates': 4, 'earned': 4, 'paid_episode': 0,
+                      'paid_step': 2}
+    assert list(record) == list(PROGRESS_FIELDS)
+
+
+def test_the_progress_record_survives_the_typed_message():
+    tracker = PaidTracker()
+    before = tracker.record(5, 0, 0)  # nothing paid yet: -1, -1
+    msg = deserialize_message(serialize_message(pacing.to_message(before, LearnerProgress())),
+                              LearnerProgress)
+    assert not msg.paid and pacing.from_message(msg) == before
+    tracker.received((3, 9), 1)
+    tracker.advance(1)
+    paid = tracker.record(6, 1, 1)
+    msg = deserialize_message(serialize_message(pacing.to_message(paid, LearnerProgress())),
+                              LearnerProgress)
+    assert msg.paid and (msg.paid_episode, msg.paid_step) == (3, 9)
+    assert pacing.from_message(msg) == paid
 
 
 def test_the_simulator_waits_once_more_than_max_ahead_are_unpaid():

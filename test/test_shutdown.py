@@ -22,10 +22,10 @@ from mcap_ros2.decoder import DecoderFactory
 import pytest
 import rclpy.qos
 from rosbags.highlevel import AnyReader
-from sspg_interfaces.msg import Transition
+from sspg_interfaces.msg import LearnerProgress, Transition
 from sspg_ros.data.bag.rosbag2 import TopicInfo
 from sspg_ros.data.bag.writer import BagWriter
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import String
 
 QOS = rclpy.qos.QoSProfile(depth=1000)
 
@@ -46,7 +46,7 @@ def _start_all(install, domain, probe, procs, tmp_path):
     """Start the five nodes and wait until each is at work; return {name: Process}."""
     transitions = probe.subscribe(Transition, 'transition', QOS)
     played = probe.subscribe(String, 'played', QOS)
-    progress = probe.subscribe(Float64MultiArray, 'learner_progress',
+    progress = probe.subscribe(LearnerProgress, 'learner_progress',
                                rclpy.qos.QoSProfile(
                                    depth=1, durability=rclpy.qos.DurabilityPolicy.TRANSIENT_LOCAL))
     diags = probe.subscribe(DiagnosticArray, '/diagnostics', QOS)

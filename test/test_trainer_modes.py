@@ -13,7 +13,6 @@ import pytest
 from sspg_interfaces.msg import Transition as TransitionMsg
 from sspg_ros.config import agent_config, AGENTS, Config, load_config
 from sspg_ros.data import trainer_modes, transition
-from sspg_ros.data.pacing import parse_progress
 from sspg_ros.data.trainer_modes import build_config, Mode, TrainerSession
 from sspg_ros.envs import make_env
 from sspg_ros.errors import SspgError
@@ -37,8 +36,7 @@ class Node:
         self.announced.append(path)
 
     def progress(self, record):
-        dims, data = record
-        self.reports.append(parse_progress([d[0] for d in dims], data))
+        self.reports.append(dict(record))
 
     def finished(self):
         self.finishes += 1

@@ -14,18 +14,17 @@ from types import SimpleNamespace
 from diagnostic_msgs.msg import DiagnosticArray
 from harness import diagnostic_values, Process
 import rclpy.qos
-from sspg_interfaces.msg import Transition as TransitionMsg
+from sspg_interfaces.msg import LearnerProgress, Transition as TransitionMsg
 from sspg_ros.config import load_config
 from sspg_ros.core.checkpoint import load_actor
 from sspg_ros.core.learner import Learner
-from sspg_ros.data import transition
+from sspg_ros.data import pacing, transition
 from sspg_ros.data.bag_feed import BagFeed, closed_files
-from sspg_ros.data.pacing import PaidTracker, parse_progress
+from sspg_ros.data.pacing import PaidTracker
 from sspg_ros.envs import make_env
-from sspg_ros.ros.messages import labelled_msg
 from sspg_ros.ros.qos import LATCHED_QOS
 from sspg_ros.training import evaluate, TrainingRun
-from std_msgs.msg import Float64, Float64MultiArray, Int32, String
+from std_msgs.msg import Float64, Int32, String
 from test_bag_learning import _random_transitions, write_foreign_bag
 
 TASK = 'InvertedPendulum-v5'
@@ -171,11 +170,11 @@ def test_sim_bridge_waits_for_the_learner_and_not_without_pacing(
     """The probe plays a deliberately slow learner: the simulator steps only as it pays."""
     records = probe.subscribe(TransitionMsg, 'transition', rclpy.qos.QoSProfile(depth=1000))
     diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=100))
-    progress = probe.node.create_publisher(Float64MultiArray, 'learner_progress', LATCHED_QOS)
+    progress = probe.node.create_publisher(LearnerProgress, 'learner_progress', LATCHED_QOS)
     tracker = PaidTracker()
 
     def report(n):
-        progress.publish(labelled_msg(*tracker.record(n, n, n)))
+        progress.publish(pacing.to_message(tracker.record(n, n, n), LearnerProgress()))
 
     report(0)
     procs.append(Process(install, 'policy_node', {'checkpoint': _ip(install)}, domain, tmp_path))
@@ -210,7 +209,7 @@ def test_sim_bridge_waits_for_the_learner_and_not_without_pacing(
 
 def test_live_trainer_sets_the_pace_and_holds_the_ratio(install, domain, probe, procs, tmp_path):
     """The online loop in miniature: updates / earned stays >= 0.9 at every report."""
-    reports = probe.subscribe(Float64MultiArray, 'learner_progress',
+    reports = probe.subscribe(LearnerProgress, 'learner_progress',
                               rclpy.qos.QoSProfile(depth=10000))
     live = probe.subscribe(TransitionMsg, 'transition', rclpy.qos.QoSProfile(depth=1000))
     diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=100))
@@ -228,7 +227,7 @@ def test_live_trainer_sets_the_pace_and_holds_the_ratio(install, domain, probe, 
     probe.wait_for(lambda: len(live) >= starts + 300, 240, f'{starts + 300} transitions')
     # counted before the reports: the reports taken after include every payment those waited for
     received = len(live)
-    fields = [parse_progress([d.label for d in m.layout.dim], m.data) for m in list(reports)]
+    fields = [pacing.from_message(m) for m in list(reports)]
     after = [f for f in fields if f['transitions'] > starts + 10]
     assert after and all(f['updates'] >= 0.9 * f['earned'] for f in after)
     assert max(f['updates'] for f in after) >= 250
@@ -249,7 +248,7 @@ def test_online_loop_learns_a_bandit_as_the_cli_does(install, domain, probe, pro
     cli.run(progress=False)
     start = Learner(cfg, make_env(bandit).spec).save(tmp_path / 'untrained')
     announced = probe.subscribe(String, 'checkpoint', LATCHED_QOS)
-    reports = probe.subscribe(Float64MultiArray, 'learner_progress',
+    reports = probe.subscribe(LearnerProgress, 'learner_progress',
                               rclpy.qos.QoSProfile(depth=10000))
     procs.append(Process(install, 'trainer_node',
                          {'live': True, 'out': str(tmp_path / 'online'), 'config': preset,
@@ -265,7 +264,7 @@ def test_online_loop_learns_a_bandit_as_the_cli_does(install, domain, probe, pro
     assert sim.wait(300) == 0, sim.output()
 
     def last():
-        return parse_progress([d.label for d in reports[-1].layout.dim], reports[-1].data)
+        return pacing.from_message(reports[-1])
 
     want = cfg.train.total_steps - cfg.train.learning_starts + 1  # as the CLI counts them
     probe.wait_for(lambda: reports and last()['updates'] == want, 60, f'{want} updates')

@@ -122,3 +122,19 @@ def test_a_closed_loop_runs_on_the_typed_messages(install, domain, probe, procs,
         assert (r.episode, r.step) in by_tag and 2 <= r.steps <= 4 and r.stop in STOPS
         assert r.latency_ms > 0 and math.isfinite(r.n_hat) and r.memory_generation == 1
         assert math.isnan(r.psrf) or r.psrf > 0.0
+    # ~/reset (sspg_interfaces/srv/Reset): a seeded reset starts from the task's own seeded
+    # state, the same one twice; a negative seed continues the simulator's generator
+    want = make_env(TASK).reset(seed=7)
+    starts = []
+    for seed in (7, 7, -1):
+        answer = probe.call(Reset, '/sim_bridge/reset', Reset.Request(seed=seed))
+        assert answer.success and answer.message.endswith(
+            f'with seed {seed}' if seed >= 0 else 'started'), answer
+        probe.wait_for(lambda: any((o.episode, o.step) == (answer.episode, 0)
+                                   for o in list(observations)), 60,
+                       f'the first observation of episode {answer.episode}')
+        starts.append(next(o for o in list(observations)
+                           if (o.episode, o.step) == (answer.episode, 0)))
+    assert starts[1].episode == starts[0].episode + 1 == starts[2].episode - 1
+    assert list(starts[0].observation) == list(starts[1].observation) == want.tolist()
+    assert list(starts[2].observation) != want.tolist()

@@ -14,12 +14,14 @@ whatever the relative speed of the two sides.
 from __future__ import annotations
 
 from collections import deque
-from typing import Sequence
+from typing import Any
 
 Tag = tuple[int, int]
 
-# the learner_progress record: a Float64MultiArray whose dims name these slices, each of size 1
+# the learner_progress record's fields (``sspg_interfaces/msg/LearnerProgress``), as a dict whose
+# paid_episode and paid_step are -1 before anything is paid for
 PROGRESS_FIELDS = ('transitions', 'updates', 'earned', 'paid_episode', 'paid_step')
+PROGRESS_TYPE = 'sspg_interfaces/msg/LearnerProgress'
 
 
 class PaidTracker:
@@ -41,19 +43,27 @@ class PaidTracker:
             moved = True
         return moved
 
-    def record(self, transitions: int, updates: int, earned: int) -> tuple[list, list[float]]:
-        """Return the learner_progress record as (labelled dims, data)."""
+    def record(self, transitions: int, updates: int, earned: int) -> dict[str, int]:
+        """Return the learner_progress record's fields (``PROGRESS_FIELDS``)."""
         ep, st = self.paid if self.paid is not None else (-1, -1)
-        data = [float(transitions), float(updates), float(earned), float(ep), float(st)]
-        n = len(data)
-        return [(name, 1, n - i) for i, name in enumerate(PROGRESS_FIELDS)], data
+        return dict(zip(PROGRESS_FIELDS, (int(transitions), int(updates), int(earned), ep, st)))
 
 
-def parse_progress(labels: Sequence[str], data: Sequence[float]) -> dict[str, float] | None:
-    """Return the fields of a learner_progress record, or None if it is not one."""
-    if list(labels) != list(PROGRESS_FIELDS) or len(data) != len(PROGRESS_FIELDS):
-        return None
-    return dict(zip(PROGRESS_FIELDS, (float(x) for x in data)))
+def to_message(fields: dict[str, int], msg: Any) -> Any:
+    """Fill ``msg`` (a new ``sspg_interfaces/msg/LearnerProgress``) from ``record``'s fields."""
+    msg.transitions, msg.updates = int(fields['transitions']), int(fields['updates'])
+    msg.earned = int(fields['earned'])
+    msg.paid = fields['paid_step'] >= 0
+    if msg.paid:
+        msg.paid_episode, msg.paid_step = int(fields['paid_episode']), int(fields['paid_step'])
+    return msg
+
+
+def from_message(msg: Any) -> dict[str, int]:
+    """Return the fields of a received LearnerProgress (by attribute), as ``record`` gives them."""
+    paid = (int(msg.paid_episode), int(msg.paid_step)) if msg.paid else (-1, -1)
+    return dict(zip(PROGRESS_FIELDS, (int(msg.transitions), int(msg.updates), int(msg.earned),
+                                      *paid)))
 
 
 class UnpaidWindow:

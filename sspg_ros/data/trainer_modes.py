@@ -88,8 +88,8 @@ class Hooks(Protocol):
     def announce(self, path: str) -> None:
         """Publish a checkpoint's path on the latched ``checkpoint`` topic."""
 
-    def progress(self, record: tuple[list, list[float]]) -> None:
-        """Publish ``PaidTracker.record``'s (labelled dims, data) on ``learner_progress``."""
+    def progress(self, record: dict[str, int]) -> None:
+        """Publish ``PaidTracker.record``'s fields on ``learner_progress`` (LearnerProgress)."""
 
     def finished(self) -> None:
         """One-shot run over (``exit_code`` is set): deliver the announcement, shut down."""

@@ -259,9 +259,9 @@ class SimLoop:
                 self.waiting_since = None
                 self.out.done(self.summary(now))
 
-    def restart_episode(self, now: float) -> None:
-        """End the current episode without a transition and start a new one."""
-        self.sim.restart_episode()
+    def restart_episode(self, now: float, seed: int | None = None) -> None:
+        """End the current episode without a transition and start a new one (``seed``: its)."""
+        self.sim.restart_episode(seed)
         self.obs_ns += 1  # a new frame: a stamp of its own
         self.held_since = None  # the new episode's observation goes out now
         if self.started and self.mode == 'lockstep':

@@ -108,10 +108,15 @@ class EnvStepper:
         self.obs = self.env.reset()
         return out
 
-    def restart_episode(self) -> None:
-        """Abandon the current episode (no transition is produced) and start the next one."""
+    def restart_episode(self, seed: int | None = None) -> None:
+        """
+        Abandon the current episode (no transition is produced) and start the next one.
+
+        ``seed`` re-seeds the task's generator for this reset (later resets continue from it);
+        None continues the generator.
+        """
         self.episode, self.step, self.ret = self.episode + 1, 0, 0.0
-        self.obs = self.env.reset()
+        self.obs = self.env.reset(seed=seed)
 
 
 def run_episodes(

@@ -22,10 +22,11 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
-from sspg_interfaces.msg import Action
+from sspg_interfaces.msg import Action, LearnerProgress
+from sspg_interfaces.srv import Reset
 from sspg_ros import shipped
 from sspg_ros.config import Config
-from sspg_ros.data.pacing import parse_progress
+from sspg_ros.data import pacing
 from sspg_ros.envs import make_env
 from sspg_ros.envs.loop import SimLoop
 from sspg_ros.envs.stepper import EnvStepper
@@ -36,9 +37,7 @@ from sspg_ros.ros.params import declare_all, Param
 from sspg_ros.ros.qos import check_qos_overrides, CONTROL_QOS, LATCHED_QOS
 from sspg_ros.ros.run import run_node
 from sspg_ros.ros.sim_robot import make_topics, robot_info, ROBOT_PARAMS, robot_params, wall_period
-from sspg_ros.ros.sim_topics import ARRAY
-from std_msgs.msg import Float64MultiArray, String
-from std_srvs.srv import Trigger
+from std_msgs.msg import String
 
 PARAMS = (
     Param('env', 'Hopper-v5', 'task id (Gymnasium id or dmc:<domain>-<task>)'),
@@ -130,9 +129,10 @@ class SimBridge(Node):
         self.graph.watch(self.create_subscription(
             String, p.policy_metadata, self.on_policy, LATCHED_QOS), 'std_msgs/msg/String')
         self.add_on_set_parameters_callback(self.on_parameters)
-        self.create_service(Trigger, '~/reset', self.on_reset)
+        self.create_service(Reset, '~/reset', self.on_reset)
         self.progress_sub = self.graph.watch(self.create_subscription(
-            Float64MultiArray, 'learner_progress', self.on_progress, LATCHED_QOS), ARRAY)
+            LearnerProgress, 'learner_progress', self.on_progress, LATCHED_QOS),
+            pacing.PROGRESS_TYPE)
         if p.mode == 'lockstep':
             self.create_timer(0.02, self.lockstep_tick)
         else:
@@ -176,13 +176,9 @@ class SimBridge(Node):
         return SetParametersResult(successful=True)
 
     @_locked
-    def on_progress(self, msg: Float64MultiArray) -> None:
+    def on_progress(self, msg: LearnerProgress) -> None:
         """Drop what the learner has paid for; release a held observation."""
-        fields = parse_progress([d.label for d in msg.layout.dim], msg.data)
-        if fields is None:
-            self.topics.warn('progress', "topic 'learner_progress': not a learner_progress record")
-            return
-        self.loop.on_progress(fields, time.perf_counter())
+        self.loop.on_progress(pacing.from_message(msg), time.perf_counter())
 
     @_locked
     def lockstep_tick(self) -> None:
@@ -213,10 +209,13 @@ class SimBridge(Node):
                             time.perf_counter())
 
     @_locked
-    def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        """End the current episode without a transition and start a new one."""
-        self.loop.restart_episode(time.perf_counter())
-        response.success, response.message = True, f'episode {self.loop.sim.episode} started'
+    def on_reset(self, request: Reset.Request, response: Reset.Response) -> Reset.Response:
+        """End the current episode without a transition and start a new one, seeded if asked."""
+        seed = int(request.seed) if request.seed >= 0 else None
+        self.loop.restart_episode(time.perf_counter(), seed)
+        response.success, response.episode = True, self.loop.sim.episode
+        response.message = f'episode {response.episode} started' + (
+            f' with seed {seed}' if seed is not None else '')
         return response
 
     def publish_diagnostics(self) -> None:

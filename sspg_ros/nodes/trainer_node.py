@@ -19,22 +19,21 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import rclpy
 from rclpy.duration import Duration
 from rclpy.node import Node
-from sspg_interfaces.msg import Transition as TransitionMsg
+from sspg_interfaces.msg import LearnerProgress, Transition as TransitionMsg
 from sspg_ros.config import AGENTS
-from sspg_ros.data import transition
+from sspg_ros.data import pacing, transition
 from sspg_ros.data.trainer_modes import build_config, Mode, TrainerSession
 from sspg_ros.envs import make_env
 from sspg_ros.errors import output_dir
 from sspg_ros.ros.graph import GraphWatch
-from sspg_ros.ros.messages import diagnostics, labelled_msg, status
+from sspg_ros.ros.messages import diagnostics, status
 from sspg_ros.ros.params import declare_all, Param
 from sspg_ros.ros.qos import check_qos_overrides, DIAGNOSTICS_QOS, LATCHED_QOS, RECORD_QOS
 from sspg_ros.ros.run import run_node
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import String
 import torch
 
 
-ARRAY = 'std_msgs/msg/Float64MultiArray'
 BIG = 1 << 40
 
 # all read-only; a bad start-up value is logged and the default used (agent: refused)
@@ -94,7 +93,7 @@ class TrainerNode(Node):
             self.create_publisher(String, 'checkpoint', LATCHED_QOS), 'std_msgs/msg/String')
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         self.progress_pub = self.graph.watch(self.create_publisher(
-            Float64MultiArray, 'learner_progress', LATCHED_QOS), ARRAY)
+            LearnerProgress, 'learner_progress', LATCHED_QOS), pacing.PROGRESS_TYPE)
         if mode is Mode.LIVE:
             self.graph.watch(self.create_subscription(
                 String, 'environment', lambda m: self.session.on_environment(m.data),
@@ -119,9 +118,11 @@ class TrainerNode(Node):
         """Publish a checkpoint path on the latched ``checkpoint`` topic."""
         self.pub.publish(String(data=path))
 
-    def progress(self, record: tuple[list, list[float]]) -> None:
+    def progress(self, record: dict[str, int]) -> None:
         """Publish the latched learner_progress record."""
-        self.progress_pub.publish(labelled_msg(*record))
+        msg = pacing.to_message(record, LearnerProgress())
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.progress_pub.publish(msg)
 
     def finished(self) -> None:
         """One-shot mode: see the announcement delivered, then exit."""
