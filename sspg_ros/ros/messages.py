@@ -47,11 +47,6 @@ def labelled_msg(dims: Sequence[tuple[str, int, int]], data: Sequence[float]) ->
     return msg
 
 
-def first_label(msg: Float64MultiArray) -> str:
-    """Label of the first layout dim, '' if none."""
-    return msg.layout.dim[0].label if msg.layout.dim else ''
-
-
 def status(
     node: Node,
     what: str,
