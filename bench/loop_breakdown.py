@@ -40,6 +40,21 @@ SEGMENTS = (
 )
 
 
+def paired(start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """
+    Return ``end - start`` for each end mark and the latest start mark before it.
+
+    Pairing by time, not by index: an observation re-sent before the first action, or one the
+    policy refused, leaves one side with a mark the other has not, and index pairing would then
+    subtract the wrong step from every later one. An end whose start already served an earlier
+    end is dropped.
+    """
+    idx = np.searchsorted(start, end, side='right') - 1
+    keep = idx >= 0
+    keep[1:] &= idx[1:] != idx[:-1]
+    return end[keep] - start[idx[keep]]
+
+
 def node_main(which: str, out: str, ros_args: list[str]) -> None:
     """Run one node with marks on its control path; save them to ``out`` at exit."""
     import rclpy.publisher
@@ -154,8 +169,8 @@ def main() -> None:
     print(f'{n - skip} steps paired (first {skip} skipped), spin_ms {args.spin_ms}')
     print(f"{'segment':<52} {'median us':>10} {'p90 us':>8}")
     rows = []
-    for name, start, end, shift in SEGMENTS:
-        d = (marks[end][shift:n + shift] - marks[start][:n])[skip:] * 1e6
+    for name, start, end, _ in SEGMENTS:
+        d = paired(marks[start], marks[end])[skip:] * 1e6
         rows.append({'segment': name, 'median_us': float(np.median(d)),
                      'p90_us': float(np.percentile(d, 90))})
         print(f'{name:<52} {np.median(d):10.1f} {np.percentile(d, 90):8.1f}')
