@@ -77,7 +77,7 @@ def run(host: PolicyHost, obs: list[np.ndarray], hz: float, seconds: float,
                 time.sleep((due - now) * 1e-9)
                 continue
             started = time.monotonic_ns()
-            host.decide('', obs[i % len(obs)], time.perf_counter(), lambda a, label: None)
+            host.decide(None, obs[i % len(obs)], time.perf_counter(), lambda a, k: None)
             records.append((due, started, time.monotonic_ns()))
             realtime.after_tick(rt)
             i += 1

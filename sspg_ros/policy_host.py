@@ -309,13 +309,12 @@ class PolicyHost:
         """
         Choose the action for one observation; ``emit(action, reasoning_steps)`` it if finite.
 
-        ``tag`` is the observation's (episode, step), or None (robot mode, where '' is taken
-        as None too): a tag not after the last one is counted stale. ``reasoning_steps`` is the
+        ``tag`` is the observation's (episode, step), or None (robot mode): a tag not after the
+        last one is counted stale. ``reasoning_steps`` is the
         step count of an exploration decision that updated N̂, 0 otherwise; ``t0`` is the
         observation's arrival (``perf_counter``), which the deadline and the latency count
         from. Return the decision's record, or None when nothing was emitted.
         """
-        tag = tag or None
         with self.lock:
             actor, budget, generation = self.actor, self.budget, self.memory_generation
             if actor is None:
@@ -343,8 +342,6 @@ class PolicyHost:
             self.warn('action', f"topic 'observation': {obs.ravel().tolist()[:8]} drove the "
                       'beliefs non-finite; no action published, the memory kept', 'error')
             return None
-        # the step count rides on the action to sim_bridge and into the recorded transition, so
-        # a learner elsewhere updates N̂ as this node did (spec §5.2)
         # the step count rides on the Action to sim_bridge and into the recorded transition, so
         # a learner elsewhere updates N̂ as this node did (spec §5.2)
         k = info.steps if info.counted else 0

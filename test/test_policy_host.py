@@ -237,7 +237,7 @@ def test_a_non_finite_decision_publishes_nothing():
     assert 'drove the beliefs non-finite' in log.warned[-1][2]
     assert _act(host, host.observation(None, [0.0] * 4)[1])[0] is not None  # the next one acts
     # robot mode's call (sspg_ros.ros.robot_io): no tag, given as ''
-    assert host.decide('', np.zeros(4), 0.0, lambda a, k: None).steps >= 2
+    assert host.decide(None, np.zeros(4), 0.0, lambda a, k: None).steps >= 2
     assert host.stats.stale == 0
 
 

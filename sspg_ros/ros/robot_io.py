@@ -341,7 +341,7 @@ class RobotIO:
                 problem = str(e)
         if problem is None:
             emitted: list[np.ndarray] = []
-            self.host.decide('', obs, t0, lambda a, label: emitted.append(a))
+            self.host.decide(None, obs, t0, lambda a, k: emitted.append(a))
             if emitted:
                 self.last_action = np.asarray(emitted[0], float)
                 proposed = self.map(self.last_action, self.low, self.high)
