@@ -44,8 +44,9 @@ from sspg_ros.config import agent_config, Config, ConfigError, load_config, read
 AGENTS = ('sspg', 'sac', 'flow_sac', 'sb3_sac')
 EXPERIMENT_KEYS = {
     'name', 'out', 'grid', 'steps', 'stop_at_return', 'overrides', 'score', 'normalise',
-    'compare', 'max_concurrent', 'reuse',
+    'compare', 'max_concurrent', 'reuse', 'resources',
 }
+RESOURCE_KEYS = {'cpu', 'gpu', 'device'}
 GRID_KEYS = {'agent', 'task', 'preset', 'seed', 'variant'}
 DONE = 'done.json'
 TRIAL = 'trial.json'
@@ -78,6 +79,43 @@ class Trial:
 
 
 @dataclass(frozen=True)
+class Resources:
+    """What one trial asks Ray for, and the torch device it trains on (``train.device``)."""
+
+    cpu: float = 1.0
+    gpu: float = 0.0  # a fraction shares one GPU between trials: 0.25 runs four seeds on one
+    device: str = 'cpu'
+
+    def ray(self) -> dict[str, float]:
+        """Return the resource request of ``tune.with_resources``."""
+        return {'cpu': self.cpu, 'gpu': self.gpu} if self.gpu else {'cpu': self.cpu}
+
+
+def load_resources(where: str, data: Any) -> Resources:
+    """Read an experiment's ``resources`` mapping; refuse what Ray or torch could not honour."""
+    if data is None:
+        return Resources()
+    if not isinstance(data, dict) or set(data) - RESOURCE_KEYS:
+        raise ConfigError(f'{where}: expected a mapping with keys among {sorted(RESOURCE_KEYS)}, '
+                          f'got {data!r}')
+    try:
+        cpu, gpu = float(data.get('cpu', 1.0)), float(data.get('gpu', 0.0))
+    except (TypeError, ValueError):
+        raise ConfigError(f'{where}: cpu and gpu must be numbers, got {data!r}') from None
+    device = str(data.get('device', 'cuda' if gpu > 0 else 'cpu'))
+    if not cpu > 0:
+        raise ConfigError(f'{where}.cpu={cpu!r}: must be > 0')
+    if gpu < 0 or (gpu > 1 and gpu != int(gpu)):
+        raise ConfigError(f'{where}.gpu={gpu!r}: a fraction in [0, 1] or a whole number of GPUs')
+    if not re.fullmatch(r'cpu|cuda(:[0-9]+)?', device):
+        raise ConfigError(f"{where}.device={device!r}: expected 'cpu', 'cuda' or 'cuda:N'")
+    if (gpu > 0) != device.startswith('cuda'):
+        raise ConfigError(f'{where}: gpu={gpu:g} with device={device!r}: a trial on a GPU asks '
+                          'for a GPU share, and one that asks for a share trains on it')
+    return Resources(cpu, gpu, device)
+
+
+@dataclass(frozen=True)
 class Experiment:
     """A parsed experiment file."""
 
@@ -89,6 +127,7 @@ class Experiment:
     normalise: dict[str, tuple[float, float]] = field(default_factory=dict)
     compare: tuple[str, str] | None = None
     reuse: Path | None = None
+    resources: Resources = field(default_factory=Resources)
 
 
 def _as_list(where: str, value: Any) -> list[Any]:
@@ -128,6 +167,11 @@ def load_experiment(path: str | Path, out: str | Path | None = None) -> Experime
     overrides = data.get('overrides') or {}
     if not isinstance(overrides, dict):
         raise ConfigError(f'{path}: overrides: expected a mapping of config sections')
+    resources = load_resources(f'{path}: resources', data.get('resources'))
+    if resources.device != 'cpu':  # the trial trains where its share is (train.device)
+        overrides = _merge(overrides, {'train': {'device': resources.device}})
+    if resources.cpu >= 2:  # torch gets the CPUs the trial holds (one otherwise)
+        overrides = _merge(overrides, {'train': {'torch_threads': int(resources.cpu)}})
     # variants: named sets of overrides, one more grid axis (e.g. two actor-chain starts)
     variants = grid.get('variant') or {'': {}}
     if not isinstance(variants, dict):
@@ -160,6 +204,7 @@ def load_experiment(path: str | Path, out: str | Path | None = None) -> Experime
         normalise=norm,
         compare=tuple(compare) if compare else None,
         reuse=Path(reuse) if reuse is not None else None,
+        resources=resources,
     )
 
 
@@ -181,7 +226,8 @@ def trial_config(trial: Trial) -> Config:
             raise ConfigError(f'overrides.{section}: expected a config section with a mapping')
         cfg = cfg.replace(section, **values)
     cfg = cfg.replace('train', env=trial.task, seed=trial.seed, total_steps=trial.steps,
-                      stop_at_return=trial.stop_at_return, torch_threads=1)
+                      stop_at_return=trial.stop_at_return,
+                      torch_threads=int(trial.overrides.get('train', {}).get('torch_threads', 1)))
     return agent_config(cfg, trial.agent)
 
 
@@ -316,7 +362,7 @@ def run_sweep(exp: Experiment, address: str | None = None, max_concurrent: int |
                  object_store_memory=100 * 1024 * 1024)
     limit = max_concurrent or exp.max_concurrent or int(ray.cluster_resources().get('CPU', 1))
     tuner = tune.Tuner(
-        tune.with_resources(_tune_trial, {'cpu': 1}),
+        tune.with_resources(_tune_trial, exp.resources.ray()),
         param_space={'trial': tune.grid_search([dataclasses.asdict(t) for t in todo]),
                      'out': str(out)},
         tune_config=tune.TuneConfig(max_concurrent_trials=limit),
@@ -328,6 +374,45 @@ def run_sweep(exp: Experiment, address: str | None = None, max_concurrent: int |
         print(f'sweep {exp.name}: trial {r.config["trial"]} failed: {r.error}', file=sys.stderr)
     ray.shutdown()
     return len(failed)
+
+
+def dry_run(exp: Experiment, max_concurrent: int | None = None) -> int:
+    """Print the grid, the resources and the estimated cost (``sspg_ros.research.cost``)."""
+    from sspg_ros.research import cost
+
+    r = exp.resources
+    print(f'sweep {exp.name}: {len(exp.trials)} trials; each asks for {r.cpu:g} CPU'
+          + (f' and {r.gpu:g} GPU' if r.gpu else '') + f' and trains on {r.device}')
+    rates: dict[Any, cost.Rates] = {}
+    total, unpriced = 0.0, []
+    for t in exp.trials:
+        if t.agent == 'sb3_sac':
+            unpriced.append(t.name)  # SB3's own loop: not ours to time
+            print(f'  {t.name}: {t.steps} env steps, not priced (SB3)')
+            continue
+        cfg = trial_config(t)
+        key = cfg.replace('train', seed=0, total_steps=0, stop_at_return=None)
+        if key not in rates:
+            rates[key] = (cost.measure(cfg, r.device) if cost.device_available(r.device)
+                          else cost.paper_rates(cfg, f'{r.device} is not on this machine'))
+        rate = rates[key]
+        seconds = cost.trial_seconds(cfg, rate)
+        total += seconds
+        print(f'  {t.name}: {t.steps} env steps, {cfg.train.updates_per_step} updates per '
+              f'{cfg.train.update_every} step(s); {rate.update_s * 1e3:.1f} ms per update, '
+              f'{(rate.decision_s + rate.env_step_s) * 1e3:.1f} ms per env step to act and '
+              f'simulate ({rate.source}): {cost.hours(seconds)}')
+    if r.gpu:  # on one GPU: as many trials as shares fit
+        kind, held, fit = 'GPU', r.gpu, max(1, int(1 / r.gpu)) if r.gpu < 1 else 1
+    else:  # on one machine like this
+        kind, held, fit = 'CPU', r.cpu, max(1, int((os.cpu_count() or 1) // r.cpu))
+    at_once = min(max_concurrent or exp.max_concurrent or fit, max(1, len(exp.trials)))
+    print(f'estimate: {cost.hours(total)} of trial time, {cost.hours(total * held)} of {kind} '
+          f'time; about {cost.hours(total / at_once)} of wall time with {at_once} trial(s) at '
+          f"once on one {'GPU' if r.gpu else 'machine like this one'} (a lower bound: "
+          'evaluation and checkpoints are not counted)'
+          + (f'; {len(unpriced)} SB3 trial(s) not priced' if unpriced else ''))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -342,6 +427,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="run only the trials whose names match, e.g. '*_sac_seed*'")
     p.add_argument('--list', action='store_true',
                    help='print the trials and their state, run none')
+    p.add_argument('--dry-run', action='store_true',
+                   help="print the grid, each trial's resources and the sweep's estimated cost "
+                   '(timed on the trial device here), run none')
     args = p.parse_args(argv)
     try:
         exp = load_experiment(args.experiment, args.out)
@@ -349,6 +437,8 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f'sspg_sweep: error: {e}', file=sys.stderr)
         return 2
+    if args.dry_run:
+        return dry_run(exp, args.max_concurrent)
     if args.list:
         for t in exp.trials:
             d = exp.out / t.name
