@@ -231,8 +231,12 @@ def trial_config(trial: Trial) -> Config:
     return agent_config(cfg, trial.agent)
 
 
-def run_trial(trial: Trial, out: Path) -> dict[str, Any]:
-    """Run (or resume, or skip if finished) one trial in ``out / trial.name``; return done.json."""
+def run_trial(trial: Trial, out: Path, **where: Any) -> dict[str, Any]:
+    """
+    Run (or resume, or skip if finished) one trial in ``out / trial.name``; return done.json.
+
+    ``where`` goes into done.json as it is (the Ray node and host that ran the trial).
+    """
     run_dir = out / trial.name
     done = run_dir / DONE
     if done.exists():
@@ -254,7 +258,7 @@ def run_trial(trial: Trial, out: Path) -> dict[str, Any]:
         trainer = TrainingRun(trial_config(trial), run_dir, log=lambda _: None)
         trainer.run(progress=False)
         wall = trainer.state.wall_s
-    return _write_done(run_dir, trial, wall)
+    return _write_done(run_dir, trial, wall, **where)
 
 
 def _same_run(a: Trial, b: Trial) -> bool:
@@ -324,8 +328,12 @@ def _tune_trial(config: dict[str, Any]) -> None:
     """Ray Tune's function trainable: one trial from its config."""
     from ray import tune
 
+    import ray
+
     fields = dict(config['trial'])
-    result = run_trial(Trial(**fields), Path(config['out']))
+    # which node of the cluster ran it: done.json records the Ray node id and the host
+    where = {'ray_node': ray.get_runtime_context().get_node_id(), 'host': os.uname().nodename}
+    result = run_trial(Trial(**fields), Path(config['out']), **where)
     tune.report({'wall_s': result['wall_s']})
 
 
@@ -358,8 +366,10 @@ def run_sweep(exp: Experiment, address: str | None = None, max_concurrent: int |
     if address:
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     else:
-        ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False,
-                 object_store_memory=100 * 1024 * 1024)
+        # 'local': a Ray of its own, even where `ray start` has left a cluster that a bare
+        # ray.init() would join instead
+        ray.init(address='local', num_cpus=os.cpu_count(), include_dashboard=False,
+                 log_to_driver=False, object_store_memory=100 * 1024 * 1024)
     limit = max_concurrent or exp.max_concurrent or int(ray.cluster_resources().get('CPU', 1))
     tuner = tune.Tuner(
         tune.with_resources(_tune_trial, exp.resources.ray()),
