@@ -13,7 +13,10 @@ cd "$(dirname "$0")/.."
 venv="$PWD/.venv"
 src="$PWD/sspg_interfaces"
 stamp="$venv/sspg_interfaces.sha256"
-hash=$(cd "$src" && find . -type f -not -path './build/*' | LC_ALL=C sort | xargs sha256sum | sha256sum | cut -d' ' -f1)
+# the sources and the generator and ROS wheels they are built against: either changing rebuilds
+hash=$( { (cd "$src" && find . -type f -print0 | LC_ALL=C sort -z | xargs -0 sha256sum); \
+          "$venv/bin/python" -m pip freeze 2>/dev/null | grep -iE '^ros-(jazzy-)?(rosidl|rclpy|rmw|ament-cmake)'; } \
+        | sha256sum | cut -d' ' -f1)
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$hash" ] \
     && "$venv/bin/python" -c 'import sspg_interfaces.msg' 2>/dev/null; then
   exit 0

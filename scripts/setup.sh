@@ -15,9 +15,9 @@ else
 fi
 # sspg_interfaces (an ament_cmake interface package) is built from the wheels into .venv; it needs
 # CMake and a compiler: installed from Debian here when missing and permitted (root)
-if ! command -v cmake >/dev/null || ! command -v c++ >/dev/null; then
+if ! command -v cmake >/dev/null || ! command -v c++ >/dev/null || ! command -v make >/dev/null; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-    apt-get install -y -q cmake g++ make >/dev/null
+    apt-get update -q >/dev/null && apt-get install -y -q cmake g++ make >/dev/null
   fi
 fi
 scripts/build_interfaces.sh

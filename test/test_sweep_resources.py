@@ -73,7 +73,7 @@ def test_the_dry_run_of_the_paper_grid_prices_it_from_table7(monkeypatch, capsys
     assert any(f'{sac:.2f} h' in ln for ln in lines if '_sac_' in ln)
     total = 30 * (sspg + sac)
     assert f'estimate: {total:.0f} h of trial time' in out
-    assert 'with 4 trial(s) at once on one GPU' in out
+    assert 'with 4 trial(s) at once on one GPU, 1 CPU each' in out
     assert not list((ROOT / 'runs' / 'sweeps' / 'paper_mujoco').glob('*/done.json'))
 
 
@@ -93,7 +93,8 @@ def test_the_dry_run_times_a_cpu_grid_here(tmp_path, capsys):
 
 
 def test_trial_seconds_is_the_training_loops_arithmetic():
-    c = Config().replace('train', total_steps=1000, learning_starts=100, updates_per_step=4,
-                         update_every=2)
+    c = Config().replace('train', total_steps=1000, random_steps=50, learning_starts=100,
+                         updates_per_step=4, update_every=2)
     rates = cost.Rates(update_s=0.01, decision_s=0.002, env_step_s=0.001, source='x')
-    assert cost.trial_seconds(c, rates) == pytest.approx(1000 * 0.003 + 900 * 2 * 0.01)
+    assert cost.trial_seconds(c, rates) == pytest.approx(
+        950 * 0.002 + 1000 * 0.001 + 900 * 2 * 0.01)

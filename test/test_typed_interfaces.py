@@ -135,6 +135,13 @@ def test_a_closed_loop_runs_on_the_typed_messages(install, domain, probe, procs,
                        f'the first observation of episode {answer.episode}')
         starts.append(next(o for o in list(observations)
                            if (o.episode, o.step) == (answer.episode, 0)))
-    assert starts[1].episode == starts[0].episode + 1 == starts[2].episode - 1
+    # (episodes of 10 steps also end by themselves between the calls: the indices only grow)
+    assert starts[0].episode < starts[1].episode < starts[2].episode
     assert list(starts[0].observation) == list(starts[1].observation) == want.tolist()
     assert list(starts[2].observation) != want.tolist()
+    # a seed no task can take is refused by name, and the running episode goes on
+    bad = probe.call(Reset, '/sim_bridge/reset', Reset.Request(seed=2**32))
+    assert not bad.success and bad.message.startswith('seed=4294967296: must be below 2**32'), bad
+    seen = len(observations)
+    probe.wait_for(lambda: len(observations) > seen + 20, 60,
+                   'the loop going on after the refused reset')

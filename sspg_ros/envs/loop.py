@@ -259,6 +259,22 @@ class SimLoop:
                 self.waiting_since = None
                 self.out.done(self.summary(now))
 
+    def reset(self, now: float, seed: int) -> tuple[bool, str]:
+        """
+        Answer a reset request: a new episode from ``seed``, or (a negative seed) the next one.
+
+        Return (success, message); a seed no task can take, or a reset that fails, is refused
+        and the episode goes on.
+        """
+        if seed >= 2**32:  # dm_control's RandomState and NumPy's legacy seeding stop there
+            return False, f'seed={seed}: must be below 2**32 (negative: the next episode)'
+        try:
+            self.restart_episode(now, seed if seed >= 0 else None)
+        except (SspgError, ValueError) as e:
+            return False, f'seed={seed}: the reset failed ({e})'
+        return True, f'episode {self.sim.episode} started' + (
+            f' with seed {seed}' if seed >= 0 else '')
+
     def restart_episode(self, now: float, seed: int | None = None) -> None:
         """End the current episode without a transition and start a new one (``seed``: its)."""
         self.sim.restart_episode(seed)

@@ -211,11 +211,9 @@ class SimBridge(Node):
     @_locked
     def on_reset(self, request: Reset.Request, response: Reset.Response) -> Reset.Response:
         """End the current episode without a transition and start a new one, seeded if asked."""
-        seed = int(request.seed) if request.seed >= 0 else None
-        self.loop.restart_episode(time.perf_counter(), seed)
-        response.success, response.episode = True, self.loop.sim.episode
-        response.message = f'episode {response.episode} started' + (
-            f' with seed {seed}' if seed is not None else '')
+        response.success, response.message = self.loop.reset(time.perf_counter(),
+                                                             int(request.seed))
+        response.episode = self.loop.sim.episode
         return response
 
     def publish_diagnostics(self) -> None:

@@ -7,8 +7,8 @@ random transitions of the task's sizes, and times its updates (the actor step ev
 ``train.actor_delay`` critic updates included, as in training), one exploration decision of its
 actor, and one step of the task. A trial's cost is then
 
-    steps × (decision + env step) + (steps − learning_starts) × updates_per_step / update_every
-    × update,
+    (steps − random_steps) × decision + steps × env step + (steps − learning_starts)
+    × updates_per_step / update_every × update,
 
 the training loop's arithmetic (spec §6.1); evaluation episodes and checkpoints are left out, so it
 is a lower bound. The updates are timed with N̂ at its initial value (``reasoning.initial_steps``):
@@ -51,7 +51,8 @@ def trial_seconds(cfg: Config, rates: Rates) -> float:
     """Return the training loop's seconds for one trial of ``cfg`` at ``rates`` (a lower bound)."""
     t = cfg.train
     learning = max(0, t.total_steps - t.learning_starts)
-    return (t.total_steps * (rates.decision_s + rates.env_step_s)
+    deciding = max(0, t.total_steps - t.random_steps)  # warm-up actions are drawn, not decided
+    return (deciding * rates.decision_s + t.total_steps * rates.env_step_s
             + learning * t.updates_per_step / t.update_every * rates.update_s)
 
 

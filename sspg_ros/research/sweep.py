@@ -412,15 +412,15 @@ def dry_run(exp: Experiment, max_concurrent: int | None = None) -> int:
               f'{cfg.train.update_every} step(s); {rate.update_s * 1e3:.1f} ms per update, '
               f'{(rate.decision_s + rate.env_step_s) * 1e3:.1f} ms per env step to act and '
               f'simulate ({rate.source}): {cost.hours(seconds)}')
-    if r.gpu:  # on one GPU: as many trials as shares fit
+    if r.gpu:  # on one GPU: as many trials as shares fit, each with its CPUs (a GPU machine's)
         kind, held, fit = 'GPU', r.gpu, max(1, int(1 / r.gpu)) if r.gpu < 1 else 1
-    else:  # on one machine like this
+    else:  # on one machine like this one
         kind, held, fit = 'CPU', r.cpu, max(1, int((os.cpu_count() or 1) // r.cpu))
-    at_once = min(max_concurrent or exp.max_concurrent or fit, max(1, len(exp.trials)))
+    at_once = min(max_concurrent or exp.max_concurrent or fit, fit, max(1, len(exp.trials)))
+    where = f'GPU, {r.cpu:g} CPU each' if r.gpu else 'machine like this one'
     print(f'estimate: {cost.hours(total)} of trial time, {cost.hours(total * held)} of {kind} '
           f'time; about {cost.hours(total / at_once)} of wall time with {at_once} trial(s) at '
-          f"once on one {'GPU' if r.gpu else 'machine like this one'} (a lower bound: "
-          'evaluation and checkpoints are not counted)'
+          f'once on one {where} (a lower bound: evaluation and checkpoints are not counted)'
           + (f'; {len(unpriced)} SB3 trial(s) not priced' if unpriced else ''))
     return 0
 
