@@ -211,7 +211,8 @@ def _set_stamp(msg: Any, ns: int) -> None:
     msg.sec, msg.nanosec = divmod(int(ns), NS)
 
 
-def _doubles(values: Any) -> array.array:
+def doubles(values: Any) -> array.array:
+    """Return values as the array('d') a float64[] field takes without a per-element check."""
     out = array.array('d')
     out.frombytes(np.ascontiguousarray(values, np.float64).ravel().tobytes())
     return out
@@ -241,9 +242,9 @@ def to_message(
         _set_stamp(msg.observation_frame, frame_ns(t.observation))
         _set_stamp(msg.next_observation_frame, frame_ns(t.next_observation))
     else:
-        msg.observation = _doubles(t.observation)
-        msg.next_observation = _doubles(t.next_observation)
-    msg.action = _doubles(t.action)
+        msg.observation = doubles(t.observation)
+        msg.next_observation = doubles(t.next_observation)
+    msg.action = doubles(t.action)
     msg.reward = float(t.reward)
     msg.terminated, msg.truncated = bool(t.terminated), bool(t.truncated)
     msg.reasoning_steps = int(t.reasoning_steps or 0)

@@ -326,9 +326,8 @@ def _write_done(run_dir: Path, trial: Trial, wall: float, **extra: Any) -> dict[
 
 def _tune_trial(config: dict[str, Any]) -> None:
     """Ray Tune's function trainable: one trial from its config."""
-    from ray import tune
-
     import ray
+    from ray import tune
 
     fields = dict(config['trial'])
     # which node of the cluster ran it: done.json records the Ray node id and the host

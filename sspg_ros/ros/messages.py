@@ -1,14 +1,12 @@
-"""Message building blocks: float64 arrays, diagnostics, throttled logging, type lookup."""
+"""Message building blocks: labelled arrays, diagnostics, throttled logging, type names."""
 
 from __future__ import annotations
 
-import array
 import importlib
 import time
 from typing import Any, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -22,13 +20,6 @@ def message_class(type_name: str) -> type:
 def type_name(msg_class: type) -> str:
     """Return the 'pkg/msg/Type' name of a message class (what the ROS graph reports)."""
     return f"{msg_class.__module__.split('.')[0]}/msg/{msg_class.__name__}"
-
-
-def doubles(values: Sequence[float] | np.ndarray) -> array.array:
-    """Return values as the array('d') a float64[] field takes without a per-element check."""
-    out = array.array('d')
-    out.frombytes(np.ascontiguousarray(values, np.float64).ravel().tobytes())
-    return out
 
 
 def array_msg(values: Sequence[float], label: str = '') -> Float64MultiArray:

@@ -17,13 +17,12 @@ from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
-from sspg_interfaces.msg import EpisodeEvent, Transition as TransitionMsg
-from sspg_interfaces.msg import Observation
+from sspg_interfaces.msg import EpisodeEvent, Observation, Transition as TransitionMsg
 from sspg_ros.data import transition
 from sspg_ros.data.pacing import Tag
 from sspg_ros.envs.stepper import StepOutcome
 from sspg_ros.ros.graph import GraphWatch
-from sspg_ros.ros.messages import doubles, Throttle, type_name
+from sspg_ros.ros.messages import Throttle, type_name
 from sspg_ros.ros.qos import (
     CLOCK_QOS,
     CONTROL_QOS,
@@ -79,7 +78,7 @@ class SimTopics:
         if self.pixels:
             self.image_pub.publish(self.image_msg(obs, stamp_ns))
         else:
-            msg.observation = doubles(obs)
+            msg.observation = transition.doubles(obs)
         self.obs_pub.publish(msg)
 
     def last_frame(self, frame: np.ndarray, stamp_ns: int) -> None:

@@ -22,11 +22,12 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Image
 from sspg_interfaces.msg import Action, Observation, Reasoning
 from sspg_ros.data.pacing import Tag
+from sspg_ros.data.transition import doubles
 from sspg_ros.deploy import stamp_ns
 from sspg_ros.policy_host import Decision, PolicyHost
 from sspg_ros.ros.fast_subscription import FastSubscription
 from sspg_ros.ros.graph import GraphWatch
-from sspg_ros.ros.messages import doubles, type_name
+from sspg_ros.ros.messages import type_name
 from sspg_ros.ros.qos import CONTROL_QOS, qos_profile, quiet_publisher, STATS_QOS
 
 
