@@ -51,7 +51,7 @@ def test_lockstep_handshake_stale_and_held_actions(sim):
     loop, box = _loop(sim, timeout_s=1.0)
     loop.lockstep_tick(0.0, ready=False, learner_present=True)
     assert not loop.started and box.observations == []
-    loop.lockstep_tick(1.0, ready=True, learner_present=True)
+    loop.lockstep_tick(1.0, ready=True, learner_present=False)
     assert box.observations == [(0, 0)]
     loop.lockstep_tick(1.0 + RESEND_S + 0.01, ready=True, learner_present=True)
     assert box.observations == [(0, 0), (0, 0)]  # re-sent until the first action comes
@@ -71,7 +71,7 @@ def test_lockstep_handshake_stale_and_held_actions(sim):
 
 def test_the_episode_limit_ends_the_run_with_its_returns(sim):
     loop, box = _loop(sim, episodes=2)
-    loop.lockstep_tick(0.0, ready=True, learner_present=True)
+    loop.lockstep_tick(0.0, ready=True, learner_present=False)
     now = 0.0
     while not box.finished:
         now += 0.01
@@ -83,9 +83,9 @@ def test_the_episode_limit_ends_the_run_with_its_returns(sim):
 
 def test_pacing_holds_for_the_learner_and_goes_on_when_it_leaves(sim):
     loop, box = _loop(sim, pacing=True, pacing_timeout_s=30.0)
-    loop.lockstep_tick(0.0, ready=True, learner_present=True)
     loop.on_progress({'transitions': 0, 'updates': 0, 'earned': 0, 'paid_episode': -1,
                       'paid_step': -1}, 0.0)
+    loop.lockstep_tick(0.0, ready=True, learner_present=True)
     loop.on_action((0, 0), [0.0], 2, 0.1)
     assert loop.held_since == 0.1 and box.observations == [(0, 0)]  # waits for the learner
     assert loop.values(0.2)['unpaid'] == 1 and loop.paced()
@@ -105,15 +105,33 @@ def test_pacing_holds_for_the_learner_and_goes_on_when_it_leaves(sim):
 
 def test_a_silent_learner_is_waited_for_at_most_the_pacing_timeout(sim):
     loop, box = _loop(sim, pacing=True, pacing_timeout_s=5.0)
-    loop.lockstep_tick(0.0, ready=True, learner_present=True)
     loop.on_progress({'transitions': 0, 'updates': 0, 'earned': 0, 'paid_episode': -1,
                       'paid_step': -1}, 0.0)
+    loop.lockstep_tick(0.0, ready=True, learner_present=True)
     loop.on_action((0, 0), [0.0], 2, 0.0)
     loop.lockstep_tick(5.0, ready=True, learner_present=True)
     assert loop.held_since is not None
     loop.lockstep_tick(5.01, ready=True, learner_present=True)
     assert loop.held_since is None and 'did not report for 5.0 s' in box.warnings[-1][1]
     assert loop.learner  # it is still there: the records stay, the unpaid window is cleared
+
+
+def test_the_start_waits_for_the_first_report_of_a_learner_in_the_graph(sim):
+    loop, box = _loop(sim, pacing=True, pacing_timeout_s=5.0)
+    loop.lockstep_tick(0.0, ready=True, learner_present=True)  # seen, its record not yet here
+    assert not loop.started and box.observations == []
+    loop.on_progress({'transitions': 0, 'updates': 0, 'earned': 0, 'paid_episode': -1,
+                      'paid_step': -1}, 0.5)
+    loop.lockstep_tick(0.6, ready=True, learner_present=True)
+    assert loop.started and box.observations == [(0, 0)]
+    loop.on_action((0, 0), [0.0], 2, 0.7)
+    assert loop.held_since == 0.7  # paced from the first step
+    late, late_box = _loop(sim, pacing=True, pacing_timeout_s=5.0)
+    late.lockstep_tick(0.0, ready=True, learner_present=True)
+    late.lockstep_tick(5.0, ready=True, learner_present=True)
+    assert not late.started
+    late.lockstep_tick(5.01, ready=True, learner_present=True)  # it never reported: start
+    assert late.started and 'sent no record for 5.0 s' in late_box.warnings[-1][1]
 
 
 def test_without_pacing_the_learner_is_never_waited_for(sim):
@@ -147,7 +165,7 @@ def test_a_failing_simulator_step_abandons_the_episode_and_goes_on(sim, monkeypa
     from sspg_ros.envs.base import EnvError
 
     loop, box = _loop(sim)
-    loop.lockstep_tick(0.0, ready=True, learner_present=True)
+    loop.lockstep_tick(0.0, ready=True, learner_present=False)
     loop.on_action((0, 0), [0.0], 2, 0.1)
     real_step = sim.env.step
 

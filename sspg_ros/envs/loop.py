@@ -77,6 +77,7 @@ class SimLoop:
         self.learner: dict[str, float] = {}  # the newest learner_progress record
         self.held_since: float | None = None  # the next observation waits for the learner
         self.no_learner_since: float | None = None  # since when the graph shows no learner
+        self.first_report_since: float | None = None  # a learner is seen, its record not yet
         self.learner_wait_s = 0.0
         self.started = False
         self.connected = False  # an action has arrived (lockstep start-up handshake)
@@ -115,12 +116,13 @@ class SimLoop:
         """
         Keep lockstep time: start once ``ready``, then release, re-send or hold on each tick.
 
-        ``ready``: a policy and the recorders asked for are connected. Once started, each tick
+        ``ready``: a policy and the recorders asked for are connected; a learner the graph shows
+        (``learner_present``) must have sent its first report too. Once started, each tick
         releases a held observation when the learner left or timed out, re-sends the first
         observation until an action comes, or steps with the safe action when one is late.
         """
         if not self.started:
-            if ready:
+            if ready and not self.await_first_report(now, learner_present):
                 self.started, self.t0 = True, now
                 self.publish_observation(now)
             return
@@ -177,6 +179,24 @@ class SimLoop:
             self.window.paid((int(fields['paid_episode']), int(fields['paid_step'])))
         if self.held_since is not None and not self.window.must_wait():
             self.release(now)
+
+    def await_first_report(self, now: float, learner_present: bool) -> bool:
+        """
+        Tell whether the start waits for the first report of a learner seen in the graph.
+
+        A learner announces itself with a latched record, but the graph can show its publisher
+        before the record arrives; starting then would run unpaced steps it never paid for.
+        It waits at most ``pacing_timeout_s``, then starts without it.
+        """
+        if not (self.pacing and learner_present and not self.learner):
+            return False
+        if self.first_report_since is None:
+            self.first_report_since = now
+        if now - self.first_report_since <= self.pacing_timeout_s:
+            return True
+        self.out.warn('learner', "a publisher on 'learner_progress' sent no record for "
+                                 f'{self.pacing_timeout_s:.1f} s; starting unpaced until one does')
+        return False
 
     def learner_gone(self, now: float, present: bool) -> bool:
         """

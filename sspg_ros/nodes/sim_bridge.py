@@ -193,8 +193,9 @@ class SimBridge(Node):
             ready = bool(t.obs_pub.get_subscription_count()
                          and self.actions.sub.get_publisher_count()  # the remapped topic's
                          and recorders)
+        # the graph is asked only while it matters: before the start and while held
         present = bool(self.progress_sub.get_publisher_count()) \
-            if self.loop.held_since is not None else True
+            if self.loop.held_since is not None or ready else True
         self.loop.lockstep_tick(time.perf_counter(), ready, present)
 
     @_locked
