@@ -7,9 +7,18 @@ learns from the live ``transition`` topic with the CPU preset and reports its pr
 updates the earlier transitions earned, so the update-to-data ratio is the configured one however
 fast either side is. policy_node (exploration memory, N̂ updated; the first ``random_steps``
 actions uniform, as the CLI's warm-up) swaps in every announced policy's weights between ticks.
-The recorder keeps the durable record, split every ``split_s`` seconds. The loop is all four or
+The recorder keeps the durable record, split every ``split_s`` seconds. The loop is all or
 nothing: when any node exits (sim_bridge failing at start-up, the recorder killed), launch shuts
 the others down and says which one it was, so learning never goes on without a durable record.
+
+``actors:=N`` (N > 1) starts a fleet: N sim_bridge + policy_node pairs, pair i in namespace
+``actor_<i>`` (its observation, action, clock and metadata topics its own; seed ``seed + i``),
+all publishing to the one ``/transition``, ``/episode`` and ``/environment`` and taking the one
+``/learner_progress`` and ``/checkpoint``; one trainer and one recorder. Each record carries its
+actor's name (the namespace), and the learner paces every simulator by its own paid tag, so the
+update-to-data ratio holds for the fleet (docs/nodes.md, "A fleet of actors"). The pairs could as
+well run on N machines of one DDS domain, each started with the arguments
+``sspg_ros.fleet.ros_args`` gives.
 """
 
 import os
@@ -20,6 +29,7 @@ from launch.actions import DeclareLaunchArgument, LogInfo, OpaqueFunction, Shutd
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
+from sspg_ros import fleet
 from sspg_ros.errors import SspgError
 from sspg_ros.shipped import policy_for
 
@@ -40,6 +50,39 @@ def stop_the_loop(event, context):
     if event.returncode != 0:
         return [LogInfo(msg=f'{why}: stopping the online loop'), Shutdown(reason=why)]
     return [Shutdown(reason=why)]
+
+
+def actor_pairs(context):
+    """Return the sim_bridge + policy_node pairs: one at the root, or ``actors`` namespaced."""
+    arg = LaunchConfiguration
+    n = int(arg('actors').perform(context))
+    if n < 1:
+        raise RuntimeError(f'online_learning.launch.py: actors:={n}; it must be 1 or more')
+    seed = int(arg('seed').perform(context))
+    # the fleet's warm-up is the preset's: each actor takes its share of the random actions
+    random_steps = -(-int(arg('random_steps').perform(context)) // n)
+    nodes = []
+    for i in range(n):
+        ns = fleet.namespace(i, n)
+        nodes += [
+            Node(
+                package='sspg_ros', executable='policy_node', name='policy_node', namespace=ns,
+                on_exit=stop_the_loop, remappings=fleet.remappings('policy', i, n),
+                parameters=[{
+                    'mode': 'explore', 'checkpoint': arg('checkpoint'),
+                    'random_steps': random_steps,
+                }],
+            ),
+            Node(
+                package='sspg_ros', executable='sim_bridge', name='sim_bridge', namespace=ns,
+                on_exit=stop_the_loop, remappings=fleet.remappings('sim', i, n),
+                parameters=[{
+                    'env': arg('env'), 'wait_for_subscribers': 2, 'seed': seed + i,
+                    'pacing': ParameterValue(arg('pacing'), value_type=bool),
+                }],
+            ),
+        ]
+    return nodes
 
 
 def generate_launch_description():
@@ -73,8 +116,8 @@ def generate_launch_description():
             ),
             DeclareLaunchArgument(
                 'random_steps', default_value='5000',
-                description="policy_node's uniform-random warm-up actions (the preset's "
-                'train.random_steps)',
+                description="the uniform-random warm-up actions (the preset's "
+                "train.random_steps), split evenly over a fleet's policy nodes",
             ),
             DeclareLaunchArgument(
                 'pacing', default_value='true',
@@ -86,6 +129,11 @@ def generate_launch_description():
             ),
             DeclareLaunchArgument(
                 'seed', default_value='0', description='seed of the simulator and the learner',
+            ),
+            DeclareLaunchArgument(
+                'actors', default_value='1',
+                description='simulator + policy pairs; above 1, each in namespace actor_<i> '
+                'with seed seed + i, all feeding the one trainer',
             ),
             OpaqueFunction(function=check_pair),  # before any node: nothing starts if refused
             Node(
@@ -105,22 +153,6 @@ def generate_launch_description():
                     'checkpoint_every': ParameterValue(arg('checkpoint_every'), value_type=int),
                 }],
             ),
-            Node(
-                package='sspg_ros', executable='policy_node', name='policy_node',
-                on_exit=stop_the_loop,
-                parameters=[{
-                    'mode': 'explore', 'checkpoint': arg('checkpoint'),
-                    'random_steps': ParameterValue(arg('random_steps'), value_type=int),
-                }],
-            ),
-            Node(
-                package='sspg_ros', executable='sim_bridge', name='sim_bridge',
-                on_exit=stop_the_loop,
-                parameters=[{
-                    'env': arg('env'), 'wait_for_subscribers': 2,
-                    'seed': ParameterValue(arg('seed'), value_type=int),
-                    'pacing': ParameterValue(arg('pacing'), value_type=bool),
-                }],
-            ),
+            OpaqueFunction(function=actor_pairs),
         ]
     )

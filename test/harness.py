@@ -106,13 +106,14 @@ class Process:
         log_dir: Path,
         extra: list[str] | None = None,
         env: dict[str, str] | None = None,
+        log_name: str | None = None,
     ) -> None:
         path = prefix / 'lib' / 'sspg_ros' / exe
         args = [str(path), '--ros-args']
         for k, v in params.items():
             args += ['-p', f'{k}:={v}']
         args += extra or []
-        self.log = log_dir / f'{exe}_{domain}.log'
+        self.log = log_dir / f'{log_name or exe}_{domain}.log'  # a fleet: one name per node
         self.proc = subprocess.Popen(
             args,
             env=dict(ros_env(prefix, domain), **(env or {})),

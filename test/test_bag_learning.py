@@ -18,7 +18,7 @@ from mcap_ros2.writer import Writer as Ros2Writer
 import numpy as np
 import pytest
 from sspg_ros.config import load_config
-from sspg_ros.data import transition
+from sspg_ros.data import bag_feed, transition
 from sspg_ros.data.bag.reader import BagError, read_transitions
 from sspg_ros.data.bag.rosbag2 import message_definition
 from sspg_ros.data.bag_feed import BagFeed
@@ -33,7 +33,7 @@ def _typed(t, i):
     """Return t as the typed record's fields (a state task's: no frame stamps)."""
     return {
         'header': {'stamp': {'sec': i // 1000, 'nanosec': i % 1000 * 1_000_000}, 'frame_id': ''},
-        'actor': '', 'episode': t.episode, 'step': t.step,
+        'actor': t.actor, 'episode': t.episode, 'step': t.step,
         'observation': [float(x) for x in t.observation], 'action': [float(x) for x in t.action],
         'reward': float(t.reward), 'next_observation': [float(x) for x in t.next_observation],
         'observation_frame': {'sec': 0, 'nanosec': 0},
@@ -210,6 +210,29 @@ def test_a_trainer_counts_gaps_across_split_files(tmp_path):
     assert again.summary.missing == 1
     with pytest.raises(ValueError, match='no such file'):
         read_transitions([Path(tmp_path / 'nope')])
+
+
+def test_a_fleets_interleaved_actors_are_each_judged_against_their_own_records(tmp_path):
+    env, data = _random_transitions('InvertedPendulum-v5', 40)
+    fleet = [dataclasses.replace(t, actor=a) for t in data for a in ('actor_0', 'actor_1')]
+    write_foreign_bag(tmp_path / 'f' / 'f_0.mcap', fleet[:31])  # split mid-episode, mid-pair
+    write_foreign_bag(tmp_path / 'f' / 'f_1.mcap', fleet[31:])
+    feed = BagFeed(_cfg(), tmp_path / 'run', log=lambda _: None)
+    for f in ('f_0.mcap', 'f_1.mcap'):
+        feed.ingest(tmp_path / 'f' / f, fallback=env.spec)
+    s = feed.summary
+    assert (s.transitions, s.missing, s.repeated, s.restarts) == (80, 0, 0, 0)
+    assert len(feed.learner.replay) == 80
+    feed.save()
+    # restarted: each actor's cursor is kept; actor_1 loses one record, actor_0 none
+    last = data[-1]
+    more = [dataclasses.replace(last, step=last.step + 1, actor='actor_0'),
+            dataclasses.replace(last, step=last.step + 2, actor='actor_1')]
+    write_foreign_bag(tmp_path / 'f' / 'f_2.mcap', more)
+    again = BagFeed(_cfg(), tmp_path / 'run', log=lambda _: None)
+    again.ingest(tmp_path / 'f' / 'f_2.mcap')
+    assert again.summary.missing == 1 and again.summary.repeated == 0
+    assert bag_feed._cursor([3, 7, False]) == {'': (3, 7, False)}  # a checkpoint before fleets
 
 
 def test_evaluate_writes_its_report(tmp_path):

@@ -9,30 +9,41 @@ from sspg_ros.data.pacing import PaidTracker, PROGRESS_FIELDS, UnpaidWindow
 def test_paid_moves_only_when_the_earned_updates_have_run():
     tracker = PaidTracker()
     tracker.received((0, 0), 0)  # before learning_starts: nothing earned, paid at once
-    assert tracker.advance(0) and tracker.paid == (0, 0)
+    assert tracker.advance(0) and tracker.paid == {'': (0, 0)}
     tracker.received((0, 1), 2)  # UTD 2
     tracker.received((0, 2), 4)
-    assert not tracker.advance(1) and tracker.paid == (0, 0)
-    assert tracker.advance(3) and tracker.paid == (0, 1)
-    assert tracker.advance(4) and tracker.paid == (0, 2)
+    assert not tracker.advance(1) and tracker.paid == {'': (0, 0)}
+    assert tracker.advance(3) and tracker.paid == {'': (0, 1)}
+    assert tracker.advance(4) and tracker.paid == {'': (0, 2)}
     record = tracker.record(3, 4, 4)
-    assert record == {'transitions': 3, 'updates': 4, 'earned': 4, 'paid_episode': 0,
-                      'paid_step': 2}
+    assert record == {'transitions': 3, 'updates': 4, 'earned': 4, 'paid': {'': (0, 2)}}
     assert list(record) == list(PROGRESS_FIELDS)
+
+
+def test_a_fleet_is_paid_in_the_order_its_transitions_came_each_actor_its_own_tag():
+    tracker = PaidTracker()
+    tracker.received((0, 0), 2, 'actor_0')
+    tracker.received((5, 3), 4, 'actor_1')
+    tracker.received((0, 1), 6, 'actor_0')
+    assert not tracker.advance(1) and tracker.paid == {}
+    assert tracker.advance(4) and tracker.paid == {'actor_0': (0, 0), 'actor_1': (5, 3)}
+    assert tracker.advance(6) and tracker.paid == {'actor_0': (0, 1), 'actor_1': (5, 3)}
 
 
 def test_the_progress_record_survives_the_typed_message():
     tracker = PaidTracker()
-    before = tracker.record(5, 0, 0)  # nothing paid yet: -1, -1
+    before = tracker.record(5, 0, 0)  # nothing paid yet: no actor named
     msg = deserialize_message(serialize_message(pacing.to_message(before, LearnerProgress())),
                               LearnerProgress)
-    assert not msg.paid and pacing.from_message(msg) == before
-    tracker.received((3, 9), 1)
+    assert list(msg.paid_actors) == [] and pacing.from_message(msg) == before
+    tracker.received((3, 9), 1, 'actor_1')
+    tracker.received((0, 2), 1, 'actor_0')
     tracker.advance(1)
     paid = tracker.record(6, 1, 1)
     msg = deserialize_message(serialize_message(pacing.to_message(paid, LearnerProgress())),
                               LearnerProgress)
-    assert msg.paid and (msg.paid_episode, msg.paid_step) == (3, 9)
+    assert list(msg.paid_actors) == ['actor_0', 'actor_1']
+    assert list(msg.paid_episodes) == [0, 3] and list(msg.paid_steps) == [2, 9]
     assert pacing.from_message(msg) == paid
 
 

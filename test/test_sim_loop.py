@@ -83,14 +83,12 @@ def test_the_episode_limit_ends_the_run_with_its_returns(sim):
 
 def test_pacing_holds_for_the_learner_and_goes_on_when_it_leaves(sim):
     loop, box = _loop(sim, pacing=True, pacing_timeout_s=30.0)
-    loop.on_progress({'transitions': 0, 'updates': 0, 'earned': 0, 'paid_episode': -1,
-                      'paid_step': -1}, 0.0)
+    loop.on_progress({'transitions': 0, 'updates': 0, 'earned': 0, 'paid': {}}, 0.0)
     loop.lockstep_tick(0.0, ready=True, learner_present=True)
     loop.on_action((0, 0), [0.0], 2, 0.1)
     assert loop.held_since == 0.1 and box.observations == [(0, 0)]  # waits for the learner
     assert loop.values(0.2)['unpaid'] == 1 and loop.paced()
-    loop.on_progress({'transitions': 1, 'updates': 1, 'earned': 1, 'paid_episode': 0,
-                      'paid_step': 0}, 0.5)
+    loop.on_progress({'transitions': 1, 'updates': 1, 'earned': 1, 'paid': {'': (0, 0)}}, 0.5)
     assert loop.held_since is None and box.observations == [(0, 0), (0, 1)]
     assert loop.learner_wait_s == pytest.approx(0.4)
     loop.on_action((0, 1), [0.0], 2, 0.6)
@@ -105,8 +103,7 @@ def test_pacing_holds_for_the_learner_and_goes_on_when_it_leaves(sim):
 
 def test_a_silent_learner_is_waited_for_at_most_the_pacing_timeout(sim):
     loop, box = _loop(sim, pacing=True, pacing_timeout_s=5.0)
-    loop.on_progress({'transitions': 0, 'updates': 0, 'earned': 0, 'paid_episode': -1,
-                      'paid_step': -1}, 0.0)
+    loop.on_progress({'transitions': 0, 'updates': 0, 'earned': 0, 'paid': {}}, 0.0)
     loop.lockstep_tick(0.0, ready=True, learner_present=True)
     loop.on_action((0, 0), [0.0], 2, 0.0)
     loop.lockstep_tick(5.0, ready=True, learner_present=True)
@@ -116,12 +113,25 @@ def test_a_silent_learner_is_waited_for_at_most_the_pacing_timeout(sim):
     assert loop.learner  # it is still there: the records stay, the unpaid window is cleared
 
 
+def test_a_fleet_simulator_is_released_by_its_own_paid_tag_only(sim):
+    loop, box = _loop(sim, pacing=True, actor='actor_1')
+    loop.on_progress({'transitions': 0, 'updates': 0, 'earned': 0, 'paid': {}}, 0.0)
+    loop.lockstep_tick(0.0, ready=True, learner_present=True)
+    loop.on_action((0, 0), [0.0], 2, 0.1)
+    assert loop.held_since == 0.1
+    others = {'actor_0': (0, 0), '': (0, 0)}  # the same tag, another actor's
+    loop.on_progress({'transitions': 2, 'updates': 2, 'earned': 2, 'paid': others}, 0.2)
+    assert loop.held_since is not None and box.observations == [(0, 0)]
+    mine = dict(others, actor_1=(0, 0))
+    loop.on_progress({'transitions': 3, 'updates': 3, 'earned': 3, 'paid': mine}, 0.3)
+    assert loop.held_since is None and box.observations == [(0, 0), (0, 1)]
+
+
 def test_the_start_waits_for_the_first_report_of_a_learner_in_the_graph(sim):
     loop, box = _loop(sim, pacing=True, pacing_timeout_s=5.0)
     loop.lockstep_tick(0.0, ready=True, learner_present=True)  # seen, its record not yet here
     assert not loop.started and box.observations == []
-    loop.on_progress({'transitions': 0, 'updates': 0, 'earned': 0, 'paid_episode': -1,
-                      'paid_step': -1}, 0.5)
+    loop.on_progress({'transitions': 0, 'updates': 0, 'earned': 0, 'paid': {}}, 0.5)
     loop.lockstep_tick(0.6, ready=True, learner_present=True)
     assert loop.started and box.observations == [(0, 0)]
     loop.on_action((0, 0), [0.0], 2, 0.7)
@@ -137,8 +147,7 @@ def test_the_start_waits_for_the_first_report_of_a_learner_in_the_graph(sim):
 def test_without_pacing_the_learner_is_never_waited_for(sim):
     loop, box = _loop(sim, pacing=False)
     loop.lockstep_tick(0.0, ready=True, learner_present=True)
-    loop.on_progress({'transitions': 0, 'updates': 0, 'earned': 0, 'paid_episode': -1,
-                      'paid_step': -1}, 0.0)
+    loop.on_progress({'transitions': 0, 'updates': 0, 'earned': 0, 'paid': {}}, 0.0)
     loop.on_action((0, 0), [0.0], 2, 0.1)
     assert loop.held_since is None and box.observations == [(0, 0), (0, 1)]
 

@@ -245,7 +245,7 @@ def test_live_records_before_the_environment_wait_for_it_in_order(tmp_path):
     s, node = _session(tmp_path, Mode.LIVE, learning_starts=5, checkpoint_every=1000,
                        clock=lambda: 0.0)
     s.start()
-    assert node.reports[-1]['transitions'] == 0 and node.reports[-1]['paid_step'] == -1
+    assert node.reports[-1]['transitions'] == 0 and node.reports[-1]['paid'] == {}
     records = _records(12)
     for record in records[:8]:
         s.on_transition(record)
@@ -260,10 +260,27 @@ def test_live_records_before_the_environment_wait_for_it_in_order(tmp_path):
     assert lr.num_updates == 12 - 5 + 1 and lr.schedule.budget == 0  # each paid as it came
     last = records[-1]
     t = transition.from_message(last)
-    assert node.reports[-1]['paid_episode'] == t.episode
-    assert node.reports[-1]['paid_step'] == t.step
+    assert node.reports[-1]['paid'] == {'': (t.episode, t.step)}
     assert node.reports[-1]['updates'] == node.reports[-1]['earned'] == 8
     assert node.announced == []  # live: saved on the count only
+
+
+def test_live_fleet_records_are_paid_per_actor_and_counted_by_actor(tmp_path):
+    s, node = _session(tmp_path, Mode.LIVE, learning_starts=2, checkpoint_every=1000,
+                       clock=lambda: 0.0)
+    s.start()
+    s.on_environment(_env_record())
+    records = _records(6)
+    for i, record in enumerate(records):
+        record.actor = f'actor_{i % 2}'
+        record.reasoning_steps = 3 if i < 5 else 0  # the last: no exploration decision
+        s.on_transition(record)
+    paid = node.reports[-1]['paid']
+    assert paid == {f'actor_{i % 2}': (records[i].episode, records[i].step) for i in (4, 5)}
+    values = s.diagnostic_values()
+    assert json.loads(values['actors']) == {'actor_0': 3, 'actor_1': 3}
+    assert json.loads(values['n_hat_inputs']) == {'actor_0': 3, 'actor_1': 2}
+    assert s.feed.learner.num_updates == 6 - 2 + 1  # one schedule for the fleet
 
 
 def test_live_keeps_at_most_the_early_limit(tmp_path, monkeypatch):
@@ -300,18 +317,18 @@ def test_live_refused_records_are_counted_and_paid_for(tmp_path):
     nan = transition.to_message(dataclasses.replace(t, step=3), TransitionMsg(), 0)
     nan.reward = float('nan')
     s.on_transition(nan)  # undecodable: refused, but its tag is paid for
-    assert s.rejected_live == 1 and node.reports[-1]['paid_step'] == 3
+    assert s.rejected_live == 1 and node.reports[-1]['paid'][''][1] == 3
     short = transition.to_message(dataclasses.replace(t, step=4), TransitionMsg(), 0)
     short.next_observation = short.next_observation[:-1]
     s.on_transition(short)  # throttled
     assert s.rejected_live == 2 and len(node.lines('error')) == 1
     assert node.lines('error')[0] == \
         "topic 'transition': transition field 'reward' holds non-finite values"
-    assert node.reports[-1]['paid_step'] == 4
+    assert node.reports[-1]['paid'][''][1] == 4
     bad = transition.Transition([0.0] * 5, t.action, t.reward, [0.0] * 5, t.terminated,
                                 t.truncated, 0, 9)
     s.on_transition(transition.to_message(bad, TransitionMsg(), 0))  # wrong sizes: refused
-    assert s.rejected_live == 3 and node.reports[-1]['paid_step'] == 9
+    assert s.rejected_live == 3 and node.reports[-1]['paid'][''][1] == 9
     now[0] = 10.0
     s.on_transition(short)  # the throttle's period is over
     assert len(node.lines('error')) == 3

@@ -43,7 +43,8 @@ FIELDS = list(TransitionMsg.get_fields_and_field_types())
 
 
 def _same(a, b):
-    return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in transition.FIELDS)
+    return a.actor == b.actor and all(
+        np.array_equal(getattr(a, f), getattr(b, f)) for f in transition.FIELDS)
 
 
 def _values(m):
@@ -70,8 +71,8 @@ def _records(pixels):
         obs = [float(i), 1e8 + i] if pixels else rng.standard_normal(n)
         nxt = [float(i + 1), 2e8 + i] if pixels else rng.standard_normal(n)
         t = Transition(obs, rng.standard_normal(d), float(rng.standard_normal()), nxt,
-                       bool(i % 3 == 0), bool(i % 5 == 0), i // 7, i % 7, i % 4)
-        msg = transition.to_message(t, TransitionMsg(), 10**9 * i + 5, pixels, 'a' * (i % 6))
+                       bool(i % 3 == 0), bool(i % 5 == 0), i // 7, i % 7, i % 4, 'a' * (i % 6))
+        msg = transition.to_message(t, TransitionMsg(), 10**9 * i + 5, pixels)
         msg.header.frame_id = 'f' * (i % 3)
         out.append((t, msg))
     return out

@@ -40,8 +40,8 @@ FIELDS = {
                      'length': 'uint32', 'episode_return': 'double', 'terminated': 'boolean',
                      'truncated': 'boolean'},
     'LearnerProgress': {'header': HEADER, 'transitions': 'uint64', 'updates': 'uint64',
-                        'earned': 'uint64', 'paid': 'boolean', 'paid_episode': 'uint32',
-                        'paid_step': 'uint32'},
+                        'earned': 'uint64', 'paid_actors': 'sequence<string>',
+                        'paid_episodes': 'sequence<uint32>', 'paid_steps': 'sequence<uint32>'},
 }
 RESET = ({'seed': 'int64'}, {'success': 'boolean', 'message': 'string', 'episode': 'uint32'})
 STOPS = {'converged', 'max_steps', 'deadline', 'fixed', 'non-finite', 'random'}

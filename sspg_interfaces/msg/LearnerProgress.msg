@@ -10,8 +10,8 @@ uint64 transitions
 uint64 updates
 # updates the received transitions have earned (the configured update-to-data ratio)
 uint64 earned
-# the (episode, step) of the newest transition for which every earned update has run;
-# paid = false: none yet (episode and step are then 0)
-bool paid
-uint32 paid_episode
-uint32 paid_step
+# per actor (parallel arrays, one entry per actor with anything paid; '' names a single
+# simulator): the (episode, step) of its newest transition for which every earned update has run
+string[] paid_actors
+uint32[] paid_episodes
+uint32[] paid_steps

@@ -68,9 +68,10 @@ class BagFeed:
         self.keep, self.learning_starts, self.device = keep_policies, learning_starts, device
         self.learner: Learner | None = None
         self.ingested: dict[str, int] = {}  # file -> transitions taken from it
-        # per bag directory, the last record read: a split file continues its predecessor's
-        # episode, so gaps and repeats are judged across files (rosbag2 splits mid-episode)
-        self.last: dict[str, list[tuple[int, int, bool]]] = {}
+        # per bag directory and actor, the last record read: a split file continues its
+        # predecessor's episodes, so gaps and repeats are judged across files (rosbag2 splits
+        # mid-episode), and each actor of a fleet against its own records
+        self.last: dict[str, dict[str, tuple[int, int, bool]]] = {}
         # pixel bags, per bag directory: the newest frames of the file read last (a split file's
         # first record can name a frame recorded just before the split); after a restart they
         # are read again from that file (_carried_frames)
@@ -83,7 +84,7 @@ class BagFeed:
             )
             self.ingested = dict(meta['bag_trainer']['ingested'])
             self.last = {
-                k: [tuple(v)] for k, v in meta['bag_trainer'].get('last', {}).items()
+                k: _cursor(v) for k, v in meta['bag_trainer'].get('last', {}).items()
             }
             lr = self.learner
             log(
@@ -112,8 +113,8 @@ class BagFeed:
         read = ReadSummary()
         rows = []
         directory = str(Path(path).resolve().parent)
-        last = self.last.setdefault(directory, [])
-        cursor = list(last)  # moved on only once the whole file is read
+        last = self.last.setdefault(directory, {})
+        cursor = dict(last)  # moved on only once the whole file is read
         frames = dict(self._carried_frames(directory, topic) if bag.pixels else {})
         for t in iter_file(bag, read, cursor, frames):
             if not _fits(t, spec):
@@ -129,7 +130,8 @@ class BagFeed:
                 f"them): N̂ falls back to the learner's own for those ({lr.steps.mean:.3f})"
             )
         self._merge(read)
-        last[:] = cursor
+        last.clear()
+        last.update(cursor)
         if frames:
             self.frames[directory] = {k: frames[k] for k in sorted(frames)[-64:]}
         self.ingested[key] = len(rows)
@@ -213,7 +215,7 @@ class BagFeed:
     def save(self) -> Path:
         """Write the resumable checkpoint and a fresh policy export; return the export."""
         assert self.learner is not None
-        last = {k: list(v[0]) for k, v in self.last.items() if v}
+        last = {k: {a: list(c) for a, c in v.items()} for k, v in self.last.items() if v}
         self.learner.save(self.ckpt, {'bag_trainer': {'ingested': self.ingested, 'last': last}})
         policies = self.out / 'policies'
         policies.mkdir(exist_ok=True)
@@ -221,6 +223,13 @@ class BagFeed:
         for old in sorted(policies.glob('policy_*'))[: -self.keep]:
             shutil.rmtree(old, ignore_errors=True)
         return dst
+
+
+def _cursor(saved: Any) -> dict[str, tuple[int, int, bool]]:
+    """Return a checkpoint's per-actor cursor; before fleets it was one [episode, step, done]."""
+    if isinstance(saved, list):
+        return {'': (int(saved[0]), int(saved[1]), bool(saved[2]))}
+    return {a: (int(c[0]), int(c[1]), bool(c[2])) for a, c in saved.items()}
 
 
 def closed_files(paths: list[str | Path]) -> tuple[list[Path], list[Path], list[Path]]:

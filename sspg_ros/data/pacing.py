@@ -2,13 +2,15 @@
 Pacing the actors by the learner, ROS-free: what a trainer reports and what a simulator waits for.
 
 A rate limiter between acting and learning (Reverb's SampleToInsertRatio in Acme; the synchronous
-collection of SB3 and CleanRL). The learner reports the (episode, step) tag of the newest
-transition for which it has run every update the transition earned (``PaidTracker``): it has
-"paid" for it. The simulator keeps the tags it has sent and not yet seen paid (``UnpaidWindow``)
-and, in lockstep, takes its next step only while at most ``max_ahead`` of them are outstanding.
-With ``max_ahead`` 0 the order of events is the CLI's: act, step, store, run the earned updates,
-act on the next observation. The updates-to-transitions ratio then stays at the configured one
-whatever the relative speed of the two sides.
+collection of SB3 and CleanRL). The learner reports, per actor, the (episode, step) tag of the
+newest transition for which it has run every update the transition earned (``PaidTracker``): it
+has "paid" for it. The simulator keeps the tags it has sent and not yet seen paid
+(``UnpaidWindow``) and, in lockstep, takes its next step only while at most ``max_ahead`` of them
+are outstanding. With ``max_ahead`` 0 the order of events is the CLI's: act, step, store, run the
+earned updates, act on the next observation. The updates-to-transitions ratio then stays at the
+configured one whatever the relative speed of the two sides. A fleet's transitions all earn
+updates on the learner's one schedule and each simulator waits for its own, so the ratio holds
+for the fleet as a whole (docs/nodes.md, "A fleet of actors").
 """
 
 from __future__ import annotations
@@ -18,52 +20,61 @@ from typing import Any
 
 Tag = tuple[int, int]
 
-# the learner_progress record's fields (``sspg_interfaces/msg/LearnerProgress``), as a dict whose
-# paid_episode and paid_step are -1 before anything is paid for
-PROGRESS_FIELDS = ('transitions', 'updates', 'earned', 'paid_episode', 'paid_step')
+# the learner_progress record's fields (``sspg_interfaces/msg/LearnerProgress``) as a dict:
+# three counts and ``paid``, per actor ('' for a single simulator) the tag of its newest paid
+# transition (an actor with none paid yet is absent)
+PROGRESS_FIELDS = ('transitions', 'updates', 'earned', 'paid')
 PROGRESS_TYPE = 'sspg_interfaces/msg/LearnerProgress'
 
 
 class PaidTracker:
-    """The learner's side: which received transitions have had all their earned updates run."""
+    """
+    The learner's side: which received transitions have had all their earned updates run.
+
+    A fleet's transitions interleave; they are paid for in the order they came, and each
+    actor's newest paid tag is kept, so one record tells every simulator where it stands.
+    """
 
     def __init__(self) -> None:
-        self._pending: deque[tuple[Tag, int]] = deque()
-        self.paid: Tag | None = None
+        self._pending: deque[tuple[str, Tag, int]] = deque()
+        self.paid: dict[str, Tag] = {}
 
-    def received(self, tag: Tag, earned_total: int) -> None:
-        """Note a transition; ``earned_total``: every update earned so far, this one's too."""
-        self._pending.append((tag, earned_total))
+    def received(self, tag: Tag, earned_total: int, actor: str = '') -> None:
+        """Note ``actor``'s transition; ``earned_total``: every update earned so far, its too."""
+        self._pending.append((actor, tag, earned_total))
 
     def advance(self, updates_done: int) -> bool:
-        """Mark what ``updates_done`` updates have paid for; return whether ``paid`` moved."""
+        """Mark what ``updates_done`` updates have paid for; return whether anything moved."""
         moved = False
-        while self._pending and self._pending[0][1] <= updates_done:
-            self.paid = self._pending.popleft()[0]
+        while self._pending and self._pending[0][2] <= updates_done:
+            actor, tag, _ = self._pending.popleft()
+            self.paid[actor] = tag
             moved = True
         return moved
 
-    def record(self, transitions: int, updates: int, earned: int) -> dict[str, int]:
+    def record(self, transitions: int, updates: int, earned: int) -> dict[str, Any]:
         """Return the learner_progress record's fields (``PROGRESS_FIELDS``)."""
-        ep, st = self.paid if self.paid is not None else (-1, -1)
-        return dict(zip(PROGRESS_FIELDS, (int(transitions), int(updates), int(earned), ep, st)))
+        return {'transitions': int(transitions), 'updates': int(updates),
+                'earned': int(earned), 'paid': dict(self.paid)}
 
 
-def to_message(fields: dict[str, int], msg: Any) -> Any:
+def to_message(fields: dict[str, Any], msg: Any) -> Any:
     """Fill ``msg`` (a new ``sspg_interfaces/msg/LearnerProgress``) from ``record``'s fields."""
     msg.transitions, msg.updates = int(fields['transitions']), int(fields['updates'])
     msg.earned = int(fields['earned'])
-    msg.paid = fields['paid_step'] >= 0
-    if msg.paid:
-        msg.paid_episode, msg.paid_step = int(fields['paid_episode']), int(fields['paid_step'])
+    paid = sorted(fields['paid'].items())
+    msg.paid_actors = [a for a, _ in paid]
+    msg.paid_episodes = [int(t[0]) for _, t in paid]
+    msg.paid_steps = [int(t[1]) for _, t in paid]
     return msg
 
 
-def from_message(msg: Any) -> dict[str, int]:
+def from_message(msg: Any) -> dict[str, Any]:
     """Return the fields of a received LearnerProgress (by attribute), as ``record`` gives them."""
-    paid = (int(msg.paid_episode), int(msg.paid_step)) if msg.paid else (-1, -1)
-    return dict(zip(PROGRESS_FIELDS, (int(msg.transitions), int(msg.updates), int(msg.earned),
-                                      *paid)))
+    paid = {str(a): (int(e), int(s))
+            for a, e, s in zip(msg.paid_actors, msg.paid_episodes, msg.paid_steps)}
+    return {'transitions': int(msg.transitions), 'updates': int(msg.updates),
+            'earned': int(msg.earned), 'paid': paid}
 
 
 class UnpaidWindow:

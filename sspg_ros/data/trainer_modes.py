@@ -130,6 +130,10 @@ class TrainerSession:
         self.done, self.exit_code = False, 0
         self.paid = PaidTracker()
         self.rejected_live = 0
+        # live, per actor ('' for a single simulator): records received, and those whose
+        # reasoning_steps moved the learner's N̂ (a fleet's every actor feeds the one N̂)
+        self.actors: dict[str, int] = {}
+        self.n_hat_inputs: dict[str, int] = {}
         self.live_spec: EnvSpec | None = None
         self.early: list[Any] = []
         self._said: dict[str, float] = {}
@@ -234,7 +238,9 @@ class TrainerSession:
             if self.due('early', 5.0):
                 self.log.info("transitions wait for the 'environment' record to name the task")
             return
-        tag = (int(record.episode), int(record.step))  # typed: readable even if the rest is not
+        # typed: readable even if the rest is not
+        actor, tag = str(record.actor), (int(record.episode), int(record.step))
+        self.actors[actor] = self.actors.get(actor, 0) + 1
         try:
             t = transition.from_message(record)
         except SspgError as e:  # refused, but paid for: nothing waits on it
@@ -248,13 +254,16 @@ class TrainerSession:
                 self.rejected_live += 1
                 if self.due('refused', 5.0):
                     self.log.error(str(e))
+            else:
+                if t.reasoning_steps and self.feed.cfg.reasoning.fixed_steps is None:
+                    self.n_hat_inputs[actor] = self.n_hat_inputs.get(actor, 0) + 1
         lr = self.feed.learner
         if lr is None:
-            self.paid.received(tag, 0)
+            self.paid.received(tag, 0, actor)
             if self.paid.advance(0):
                 self.report_progress()
             return
-        self.paid.received(tag, lr.num_updates + lr.schedule.budget)
+        self.paid.received(tag, lr.num_updates + lr.schedule.budget, actor)
         if lr.schedule.budget:  # run what it earned now: the simulator is waiting for it
             self.train()
         elif self.paid.advance(lr.num_updates):
@@ -361,5 +370,8 @@ class TrainerSession:
             'files_waiting': len(self.waiting),
             'last_checkpoint': self.announced,
         }
+        if self.mode is Mode.LIVE:  # JSON objects, actor -> count
+            values['actors'] = json.dumps(self.actors, sort_keys=True)
+            values['n_hat_inputs'] = json.dumps(self.n_hat_inputs, sort_keys=True)
         values.update({k: f'{v:.4g}' for k, v in (lr.metrics if lr else {}).items()})
         return values

@@ -73,6 +73,7 @@ class Transition:
     episode: int
     step: int
     reasoning_steps: int | None = None  # None: the record did not carry it
+    actor: str = ''  # the fleet's actor that took the step ('' for a single simulator)
 
 
 def encode(t: Transition) -> tuple[list[tuple[str, int, int]], list[float]]:
@@ -170,6 +171,7 @@ def from_fields(
     episode: int,
     step: int,
     reasoning_steps: int,
+    actor: str = '',
 ) -> Transition:
     """
     Validate a typed record's fields into a Transition; refuse what cannot be one, by field.
@@ -191,7 +193,7 @@ def from_fields(
         obs = np.array(frames[0], np.float64)
         nxt = np.array(frames[1], np.float64)
     return Transition(obs, act, float(reward), nxt, bool(terminated), bool(truncated),
-                      int(episode), int(step), int(reasoning_steps))
+                      int(episode), int(step), int(reasoning_steps), str(actor))
 
 
 def _stamp(msg: Any) -> tuple[int, int]:
@@ -203,7 +205,7 @@ def from_message(msg: Any) -> Transition:
     return from_fields(
         msg.observation, msg.action, msg.reward, msg.next_observation,
         (_stamp(msg.observation_frame), _stamp(msg.next_observation_frame)),
-        msg.terminated, msg.truncated, msg.episode, msg.step, msg.reasoning_steps,
+        msg.terminated, msg.truncated, msg.episode, msg.step, msg.reasoning_steps, msg.actor,
     )
 
 
@@ -225,9 +227,7 @@ def frame_ns(ref: Sequence[float]) -> int:
     return int(ref[0]) * NS + int(ref[1])
 
 
-def to_message(
-    t: Transition, msg: Any, stamp_ns: int, pixels: bool = False, actor: str = ''
-) -> Any:
+def to_message(t: Transition, msg: Any, stamp_ns: int, pixels: bool = False) -> Any:
     """
     Fill ``msg`` (a new ``sspg_interfaces/msg/Transition``) from ``t``; return it.
 
@@ -236,7 +236,7 @@ def to_message(
     ``next_observation_frame`` (the arrays stay empty). A missing ``reasoning_steps`` is 0.
     """
     _set_stamp(msg.header.stamp, stamp_ns)
-    msg.actor = actor
+    msg.actor = t.actor
     msg.episode, msg.step = int(t.episode), int(t.step)
     if pixels:
         _set_stamp(msg.observation_frame, frame_ns(t.observation))

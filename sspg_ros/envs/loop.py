@@ -24,7 +24,7 @@ from __future__ import annotations
 from collections import deque
 import dataclasses
 import time
-from typing import Callable, Protocol, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 from sspg_ros.data.pacing import Tag, UnpaidWindow
@@ -67,14 +67,15 @@ class SimLoop:
     def __init__(self, sim: EnvStepper, outbox: Outbox, *, mode: str = 'lockstep',
                  period_s: float = 0.01, episodes: int = 0, pixels: bool = False,
                  timeout_s: float = 1.0, pacing: bool = True, max_ahead: int = 0,
-                 pacing_timeout_s: float = 30.0,
+                 pacing_timeout_s: float = 30.0, actor: str = '',
                  clock: Callable[[], float] = time.perf_counter) -> None:
         self.sim, self.out, self.mode, self.period = sim, outbox, mode, period_s
         self.clock = clock  # real time: when an observation has gone out (for the latency)
         self.episodes, self.pixels, self.timeout_s = episodes, pixels, timeout_s
         self.pacing, self.pacing_timeout_s = pacing, pacing_timeout_s
+        self.actor = actor  # whose paid tag in the learner's record is this simulator's
         self.window = UnpaidWindow(max_ahead)
-        self.learner: dict[str, float] = {}  # the newest learner_progress record
+        self.learner: dict[str, Any] = {}  # the newest learner_progress record
         self.held_since: float | None = None  # the next observation waits for the learner
         self.no_learner_since: float | None = None  # since when the graph shows no learner
         self.first_report_since: float | None = None  # a learner is seen, its record not yet
@@ -172,11 +173,12 @@ class SimLoop:
 
     # ----- pacing -----
 
-    def on_progress(self, fields: dict[str, float], now: float) -> None:
+    def on_progress(self, fields: dict[str, Any], now: float) -> None:
         """Take a learner_progress record: drop what is paid for; release a held observation."""
         self.learner = fields
-        if fields['paid_step'] >= 0:
-            self.window.paid((int(fields['paid_episode']), int(fields['paid_step'])))
+        paid = fields['paid'].get(self.actor)  # a fleet's record names every actor's
+        if paid is not None:
+            self.window.paid(paid)
         if self.held_since is not None and not self.window.must_wait():
             self.release(now)
 

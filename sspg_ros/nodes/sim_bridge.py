@@ -73,6 +73,8 @@ PARAMS = (
     Param('camera_frame', 'camera', "pixels: the images' header.frame_id"),
     Param('policy_metadata', 'policy_node/metadata', "the policy's latched metadata (to say "
           'at once when it cannot drive this task)'),
+    Param('actor', '', "this simulator's name in a fleet, in its records and the learner's "
+          "paid tags ('': the node's namespace without its '/', '' at the root)"),
     Param('action_repeat', 1, 'apply each action this many simulator steps, summing the '
           'rewards (a pixel policy from config/paper_dmc_pixels.yaml was trained with 2)',
           ints=(1, 100)),
@@ -110,14 +112,17 @@ class SimBridge(Node):
         period = sim.env.control_period or 0.01
         self.graph = GraphWatch(self)
         self.topics = make_topics(self, self.graph, p, sim)  # robot: also joint_states...
+        self.topics.actor = p.actor or self.get_namespace().strip('/')
         self.loop = SimLoop(
             sim, self.topics, mode=p.mode, period_s=period, episodes=p.episodes,
             pixels=p.observation == 'pixels', timeout_s=p.action_timeout_ms * 1e-3,
-            pacing=p.pacing, max_ahead=p.pacing_max_ahead, pacing_timeout_s=p.pacing_timeout_s)
+            pacing=p.pacing, max_ahead=p.pacing_max_ahead, pacing_timeout_s=p.pacing_timeout_s,
+            actor=self.topics.actor)
         self.wait_for_subscribers = p.wait_for_subscribers
         info = dict(sim.env.spec.to_dict(), control_period_s=period,
                     max_episode_steps=p.max_episode_steps, seed=p.seed, mode=p.mode,
                     observation=p.observation, action_repeat=p.action_repeat,
+                    actor=self.topics.actor,
                     **robot_info(self.topics))
         if p.observation == 'pixels':
             info.update(camera_frame=p.camera_frame, render_size=p.render_size)

@@ -46,10 +46,16 @@ def status(
     values: dict[str, Any],
     hardware_id: str = '',
 ) -> DiagnosticStatus:
-    """One DiagnosticStatus named '<node>: <what>' (level is bytes: DiagnosticStatus.OK etc.)."""
+    """
+    One DiagnosticStatus named '<node>: <what>' (level is bytes: DiagnosticStatus.OK etc.).
+
+    A node in a namespace is '<namespace>/<node>: <what>' (a fleet's actors: 'actor_0/sim_bridge:
+    simulation'), so /diagnostics tells the fleet's nodes apart.
+    """
+    ns = node.get_namespace().strip('/')
     return DiagnosticStatus(
         level=level,
-        name=f'{node.get_name()}: {what}',
+        name=f'{ns}/{node.get_name()}: {what}' if ns else f'{node.get_name()}: {what}',
         message=message,
         hardware_id=hardware_id,
         values=[KeyValue(key=k, value=str(v)) for k, v in values.items()],

@@ -42,6 +42,7 @@ class SimTopics:
 
     def __init__(self, node: Node, graph: GraphWatch, pixels: bool, camera_frame: str) -> None:
         self.node, self.pixels, self.camera_frame = node, pixels, camera_frame
+        self.actor = ''  # a fleet's name of this simulator (sim_bridge's 'actor')
         self.warn = Throttle(node)
         qos = QoSOverridingOptions.with_default_policies()
         pub = node.create_publisher
@@ -60,7 +61,8 @@ class SimTopics:
         self.truncated_pub = quiet(node, Bool, 'truncated', EVENT_QOS)
         self.return_pub = quiet(node, Float64, 'episode_return', EVENT_QOS)
         self.length_pub = quiet(node, Int32, 'episode_length', EVENT_QOS)
-        self.clock_pub = quiet(node, Clock, '/clock', CLOCK_QOS)
+        # relative: /clock at the root; a fleet's simulators each keep their own time
+        self.clock_pub = quiet(node, Clock, 'clock', CLOCK_QOS)
         self.diag_pub = quiet(node, DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         # the task's identity for recorders and trainers (bags from different tasks never mix)
         self.env_pub = quiet(node, String, 'environment', LATCHED_QOS)
@@ -97,14 +99,15 @@ class SimTopics:
 
     def step(self, out: StepOutcome, sim_time_ns: int) -> None:
         """
-        Per-step topics, /clock and the typed transition record; at an episode's end, 'episode'.
+        Per-step topics, clock and the typed transition record; at an episode's end, 'episode'.
 
         A pixel task's record names its frames (``observation_frame``, ``next_observation_frame``)
-        and leaves the observation arrays empty; ``actor`` is '' (a single simulator).
+        and leaves the observation arrays empty; ``actor`` names the simulator in a fleet.
         """
         t = out.transition
-        self.transition_pub.publish(
-            transition.to_message(t, TransitionMsg(), sim_time_ns, self.pixels))
+        msg = transition.to_message(t, TransitionMsg(), sim_time_ns, self.pixels)
+        msg.actor = self.actor
+        self.transition_pub.publish(msg)
         self.reward_pub.publish(Float64(data=t.reward))
         self.terminated_pub.publish(Bool(data=t.terminated))
         self.truncated_pub.publish(Bool(data=t.truncated))
@@ -114,7 +117,7 @@ class SimTopics:
         if out.episode_return is not None:
             self.episode_pub.publish(transition.episode_message(
                 EpisodeEvent(), sim_time_ns, t.episode, out.episode_length or 0,
-                out.episode_return, t.terminated, t.truncated))
+                out.episode_return, t.terminated, t.truncated, self.actor))
             self.return_pub.publish(Float64(data=out.episode_return))
             self.length_pub.publish(Int32(data=out.episode_length))
             # at most one line a second: short episodes (an untrained policy) would otherwise cost

@@ -194,6 +194,7 @@ class TypedLayout:
             pos = off + struct.calcsize('<' + f)
         self.struct = struct.Struct(fmt)
         self.shape = (l1, l2, n, d, n2)
+        self.actor = slice(actor + 4, actor + 3 + l2)  # the string without its terminating NUL
         self.n, self.d = n, d
         # state: observation .. next_observation as one view; pixels: the action alone
         self.start, self.span = (obs, 2 * n + d + 3) if n else (act, d)
@@ -234,7 +235,8 @@ class TypedDecoder:
             for name, part in parts:  # the size slots hold padding, which may be anything
                 if not np.isfinite(part).all():
                     raise TransitionError(f'transition field {name!r} holds non-finite values')
-        return Transition(obs, act, v[8], nxt, bool(v[14]), bool(v[15]), v[4], v[5], v[16])
+        name = buf[lay.actor].decode('utf-8', 'replace') if lay.shape[1] > 1 else ''
+        return Transition(obs, act, v[8], nxt, bool(v[14]), bool(v[15]), v[4], v[5], v[16], name)
 
 
 def make_decoder(record_type: str) -> TypedDecoder | TransitionDecoder:
@@ -428,18 +430,22 @@ def _with_frames(t: Transition, frames: dict[int, np.ndarray]) -> Transition | N
 def iter_file(
     bag: BagFile,
     summary: ReadSummary,
-    last: list[tuple[int, int, bool]] | None = None,
+    last: dict[str, tuple[int, int, bool]] | None = None,
     frames: dict[int, np.ndarray] | None = None,
 ) -> Iterator[Transition]:
     """
     Yield a file's valid transitions in recorded order, counting what is skipped.
+
+    ``last``: per actor, the (episode, step, done) of its record read last (a fleet's actors
+    interleave on one topic, each with its own episodes; docs/bag-format.md), moved on as the
+    file is read: a gap or a repeat is judged against the same actor's previous record.
 
     Pixel bags: each record's observation and next observation are the frames of the images it
     names; ``frames`` carries the images of the previous file of the bag (a record can name a
     frame recorded just before a split).
     """
     decoder = make_decoder(bag.record_type)
-    prev = last if last is not None else []
+    prev = last if last is not None else {}
     frames = {} if frames is None else frames
     try:
         with open(bag.path, 'rb') as fh:
@@ -462,8 +468,9 @@ def iter_file(
                                     f'{bag.path}: record at {msg.log_time}: {e}'
                                 )
                         continue
-                    if prev:
-                        ep, st, _ = prev[0]
+                    before = prev.get(t.actor)
+                    if before is not None:
+                        ep, st, _ = before
                         back = (t.episode, t.step) <= (ep, st)
                         if back and (t.step or (t.episode, t.step) == (ep, st)):
                             summary.repeated += 1
@@ -476,7 +483,7 @@ def iter_file(
                             summary.missing += t.step
                     else:
                         summary.missing += t.step
-                    prev[:] = [(t.episode, t.step, t.terminated or t.truncated)]
+                    prev[t.actor] = (t.episode, t.step, t.terminated or t.truncated)
                     if bag.pixels:
                         with_frames = _with_frames(t, frames)
                         if with_frames is None:
@@ -495,7 +502,7 @@ def read_transitions(
     """Read every transition of the given bags or files; refuse mixed environments."""
     summary, env, out = ReadSummary(), None, []
     for p in paths:
-        last: list[tuple[int, int, bool]] = []
+        last: dict[str, tuple[int, int, bool]] = {}
         frames: dict[int, np.ndarray] = {}
         for f in rosbag2.bag_files(p):
             bag = open_file(f, topic)
