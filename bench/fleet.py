@@ -15,10 +15,12 @@ achieved ratio = updates / transitions over the window against the configured
 ``updates_per_step / update_every`` (1 for the CPU preset). Each actor's share of the
 transitions (``/transition``'s ``actor``) is counted over the same window.
 
-Floor, timed in the same run before the fleets: the same learner in this process (one torch
-thread, as trainer_node), its replay filled with 5000 random InvertedPendulum transitions,
-running updates back to back: the most updates/s this machine gives the preset without ROS or a
-simulator. The fleet's updates/s is reported against it.
+Floor, timed in the same run right after each fleet: the same learner in this process (one
+torch thread, as trainer_node), its replay filled with 5000 random InvertedPendulum transitions
+and its N̂ set to the fleet learner's at the end of the window (an update's training chains are
+⌈N̂⌉ long, so its cost follows N̂), running updates back to back: the most updates/s this machine
+gives the preset without ROS or a simulator; two runs of 15 s, the faster taken (on this VM the
+same floor moves by 20% from run to run). The fleet's updates/s is reported against it.
 
 This is a 2-core machine: N = 4 runs 10 processes on 2 cores, so the figures say what the
 pacing holds (the ratio), not how a fleet of machines would scale. The script prints figures and
@@ -35,12 +37,16 @@ from __future__ import annotations
 
 import argparse
 from collections import Counter
+import math
 import os
 from pathlib import Path
 import tempfile
 import time
 
-from _common import add_json_option, colcon_install, emit_json, next_domain, Probe, Process
+from _common import (
+    add_json_option, colcon_install, diagnostic_values, emit_json, next_domain, Probe, Process,
+)
+from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import rclpy.qos
 from sspg_interfaces.msg import LearnerProgress, Transition as TransitionMsg
@@ -58,12 +64,15 @@ PRESET = REPO / 'config' / 'cpu.yaml'
 STARTS = 300
 
 
-def floor_updates_per_s(seconds: float) -> float:
+def floor_updates_per_s(seconds: float, n_hat: float) -> float:
     """Return the in-process learner's updates/s on random transitions (one torch thread)."""
     torch.set_num_threads(1)
     cfg = load_config(PRESET).replace('train', seed=0, env=TASK)
     spec = make_env(TASK).spec
     lr = Learner(cfg, spec, learning_starts=0)
+    # the fleet learner's N̂, and so its training chains' length (an update's cost grows with it)
+    lr.steps.load({'mean': n_hat, 'min_check': max(0, math.floor(n_hat) - 1),
+                   'train_length': max(1, math.ceil(n_hat))})
     rng = np.random.default_rng(0)
     hi = np.asarray(spec.action_high)
     for i in range(5000):
@@ -85,6 +94,7 @@ def fleet_run(install: Path, n: int, seconds: float, work: Path) -> dict:
     reports = probe.subscribe(LearnerProgress, '/learner_progress',
                               rclpy.qos.QoSProfile(depth=100))
     live = probe.subscribe(TransitionMsg, '/transition', rclpy.qos.QoSProfile(depth=100000))
+    diags = probe.subscribe(DiagnosticArray, '/diagnostics', rclpy.qos.QoSProfile(depth=100))
     share = install / 'share' / 'sspg_ros'
     procs = [
         Process(install, 'trainer_node',
@@ -114,6 +124,7 @@ def fleet_run(install: Path, n: int, seconds: float, work: Path) -> dict:
         a, seen, t0 = last(), len(live), time.perf_counter()
         time.sleep(seconds)  # a benchmark's measuring window, not a test's synchronisation
         b, t1 = last(), time.perf_counter()
+        n_hat = float(diagnostic_values(diags, 'trainer_node: trainer')['n_hat'])
         if not all(p.alive() for p in procs):
             raise RuntimeError(f'a process of the fleet of {n} exited: see {run}')
         shares = Counter(m.actor for m in list(live)[seen:])
@@ -128,7 +139,7 @@ def fleet_run(install: Path, n: int, seconds: float, work: Path) -> dict:
         'env_steps_per_s': round(steps / dt, 1), 'updates_per_s': round(updates / dt, 1),
         'ratio': round(updates / steps, 4) if steps else None,
         'ratio_overall': round(b['updates'] / b['earned'], 4) if b['earned'] else None,
-        'per_actor': dict(sorted(shares.items())),
+        'per_actor': dict(sorted(shares.items())), 'n_hat': round(n_hat, 3),
     }
 
 
@@ -144,21 +155,25 @@ def main() -> None:
     configured = cfg.updates_per_step / cfg.update_every
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
+        (work / 'colcon').mkdir()
         install = colcon_install(work / 'colcon')
-        floor = floor_updates_per_s(min(args.seconds, 30.0))
-        print(f'floor: {floor:.1f} updates/s (in-process learner, one thread); load {load:.2f}',
-              flush=True)
+        print(f'load {load:.2f}', flush=True)
         rows = []
         for n in args.actors:
             r = fleet_run(install, n, args.seconds, work)
+            runs = [floor_updates_per_s(min(args.seconds / 2, 15.0), r['n_hat']) for _ in (0, 1)]
+            floor = max(runs)  # this VM's floor moves 20% from run to run: the less disturbed
+            r['floor_updates_per_s'] = round(floor, 1)
+            r['floor_runs'] = [round(x, 1) for x in runs]
             r['updates_vs_floor'] = round(r['updates_per_s'] / floor, 3)
             rows.append(r)
             print(f"N={n}: {r['env_steps_per_s']} env steps/s, {r['updates_per_s']} updates/s "
-                  f"({r['updates_vs_floor']:.2f} of the floor), ratio {r['ratio']} "
-                  f"(configured {configured}), per actor {r['per_actor']}", flush=True)
+                  f"against a floor of {floor:.1f} at N̂ {r['n_hat']} "
+                  f"({r['updates_vs_floor']:.2f}), ratio {r['ratio']} (configured "
+                  f"{configured}), per actor {r['per_actor']}", flush=True)
     emit_json({'task': TASK, 'preset': 'config/cpu.yaml', 'configured_ratio': configured,
                'load_at_start': round(load, 2), 'cpus': os.cpu_count(),
-               'floor_updates_per_s': round(floor, 1), 'fleets': rows}, args.json)
+               'fleets': rows}, args.json)
 
 
 if __name__ == '__main__':
