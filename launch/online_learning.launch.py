@@ -35,7 +35,11 @@ from sspg_ros.shipped import policy_for
 
 
 def check_pair(context):
-    """Refuse, before any node starts, a starting policy trained on another task than env's."""
+    """Refuse, before any node starts, a bad fleet size or a policy of another task than env's."""
+    actors = LaunchConfiguration('actors').perform(context)
+    if not actors.isdigit() or int(actors) < 1:
+        raise RuntimeError(f'online_learning.launch.py refused actors:={actors}: the number of '
+                           'simulator + policy pairs is a whole number, 1 or more')
     env = LaunchConfiguration('env').perform(context)
     try:
         policy_for(env, LaunchConfiguration('checkpoint').perform(context))
@@ -55,9 +59,7 @@ def stop_the_loop(event, context):
 def actor_pairs(context):
     """Return the sim_bridge + policy_node pairs: one at the root, or ``actors`` namespaced."""
     arg = LaunchConfiguration
-    n = int(arg('actors').perform(context))
-    if n < 1:
-        raise RuntimeError(f'online_learning.launch.py: actors:={n}; it must be 1 or more')
+    n = int(arg('actors').perform(context))  # check_pair has refused anything else
     seed = int(arg('seed').perform(context))
     # the fleet's warm-up is the preset's: each actor takes its share of the random actions
     random_steps = -(-int(arg('random_steps').perform(context)) // n)
@@ -86,7 +88,7 @@ def actor_pairs(context):
 
 
 def generate_launch_description():
-    """Declare the arguments; start the four nodes."""
+    """Declare the arguments; start the recorder, the trainer and the actors' pairs."""
     arg = LaunchConfiguration
     share = get_package_share_directory('sspg_ros')
     preset = os.path.join(share, 'config', 'cpu.yaml')

@@ -39,6 +39,12 @@ class Episode:
 
     index: int
     steps: list[Transition]
+    actor: str = ''  # a fleet's actor ('' for a single simulator)
+
+    @property
+    def name(self) -> str:
+        """Return the episode as the report names it: its index, after its actor's name."""
+        return f'{self.actor}/{self.index}' if self.actor else str(self.index)
 
     @property
     def logged_return(self) -> float:
@@ -47,12 +53,20 @@ class Episode:
 
 
 def episodes_of(transitions: list[Transition]) -> list[Episode]:
-    """Group transitions by their episode index, keeping recorded order."""
+    """
+    Group transitions by (actor, episode index), in the order the episodes start.
+
+    A fleet's actors interleave in a bag, each with its own episode indices
+    (docs/bag-format.md): each actor's records go to its own open episode.
+    """
     out: list[Episode] = []
+    current: dict[str, Episode] = {}
     for t in transitions:
-        if not out or out[-1].index != t.episode:
-            out.append(Episode(t.episode, []))
-        out[-1].steps.append(t)
+        ep = current.get(t.actor)
+        if ep is None or ep.index != t.episode:
+            ep = current[t.actor] = Episode(t.episode, [], t.actor)
+            out.append(ep)
+        ep.steps.append(t)
     return out
 
 
@@ -138,7 +152,7 @@ def _plots(out: Path, budgets: dict[str, list[np.ndarray]], eps, actions, q, g) 
     logged = np.stack([t.action for t in eps[0].steps])
     ax.plot(logged[:, 0], label='logged action[0]')
     ax.plot(actions[0][:, 0], label='policy action[0] (adaptive)', alpha=0.8)
-    ax.set_xlabel(f'step of episode {eps[0].index}')
+    ax.set_xlabel(f'step of episode {eps[0].name}')
     ax.legend()
     fig.tight_layout()
     fig.savefig(out / 'actions.png', dpi=100)
@@ -148,7 +162,7 @@ def _plots(out: Path, budgets: dict[str, list[np.ndarray]], eps, actions, q, g) 
         fig, ax = plt.subplots(figsize=(6, 3.5))
         ax.plot(g[0], label='observed discounted return G_t')
         ax.plot(q[0], label='critic mean Q(s_t, a_t)')
-        ax.set_xlabel(f'step of episode {eps[0].index}')
+        ax.set_xlabel(f'step of episode {eps[0].name}')
         ax.legend()
         fig.tight_layout()
         fig.savefig(out / 'value_vs_return.png', dpi=100)
@@ -201,7 +215,7 @@ def evaluate_bags(
         logged = np.stack([t.action for t in ep.steps])
         rmse = float(np.sqrt(np.mean((a - logged) ** 2)))
         lines.append(
-            f'| {ep.index} | {len(ep.steps)} | {ep.logged_return:.2f} | {rmse:.4f} | '
+            f'| {ep.name} | {len(ep.steps)} | {ep.logged_return:.2f} | {rmse:.4f} | '
             f'{s.mean():.2f} |'
         )
     lines += [

@@ -23,6 +23,7 @@ from sspg_ros.data.bag.reader import BagError, read_transitions
 from sspg_ros.data.bag.rosbag2 import message_definition
 from sspg_ros.data.bag_feed import BagFeed
 from sspg_ros.envs import make_env
+from sspg_ros.evaluate import episodes_of
 from sspg_ros.training import evaluate
 
 BANDIT = 'bandit-3goal-2d'
@@ -233,6 +234,18 @@ def test_a_fleets_interleaved_actors_are_each_judged_against_their_own_records(t
     again.ingest(tmp_path / 'f' / 'f_2.mcap')
     assert again.summary.missing == 1 and again.summary.repeated == 0
     assert bag_feed._cursor([3, 7, False]) == {'': (3, 7, False)}  # a checkpoint before fleets
+
+
+def test_evaluation_keeps_a_fleets_episodes_apart():
+    _, data = _random_transitions('InvertedPendulum-v5', 40)
+    fleet = [dataclasses.replace(t, actor=a) for t in data for a in ('actor_0', 'actor_1')]
+    eps = episodes_of(fleet)
+    single = episodes_of(data)
+    assert [e.name for e in eps[:2]] == ['actor_0/0', 'actor_1/0']
+    assert len(eps) == 2 * len(single)
+    for e, one in zip(eps[::2], single):
+        assert e.actor == 'actor_0' and [t.step for t in e.steps] == [t.step for t in one.steps]
+        assert e.logged_return == one.logged_return
 
 
 def test_evaluate_writes_its_report(tmp_path):

@@ -1,9 +1,10 @@
 """The pacing protocol without ROS: what the learner reports paid and when the simulator waits."""
 
+import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from sspg_interfaces.msg import LearnerProgress
 from sspg_ros.data import pacing
-from sspg_ros.data.pacing import PaidTracker, PROGRESS_FIELDS, UnpaidWindow
+from sspg_ros.data.pacing import PacingError, PaidTracker, PROGRESS_FIELDS, UnpaidWindow
 
 
 def test_paid_moves_only_when_the_earned_updates_have_run():
@@ -45,6 +46,9 @@ def test_the_progress_record_survives_the_typed_message():
     assert list(msg.paid_actors) == ['actor_0', 'actor_1']
     assert list(msg.paid_episodes) == [0, 3] and list(msg.paid_steps) == [2, 9]
     assert pacing.from_message(msg) == paid
+    msg.paid_steps = [2]  # a foreign publisher's arrays of two lengths: refused, not misread
+    with pytest.raises(PacingError, match='paid_steps of 2, 2 and 1 entries'):
+        pacing.from_message(msg)
 
 
 def test_the_simulator_waits_once_more_than_max_ahead_are_unpaid():

@@ -423,6 +423,34 @@ def test_pixel_bags_from_another_writer_give_back_every_frame(tmp_path):
         read_transitions([_pixel_bag(tmp_path / 'c.mcap', frames, images=False)])
 
 
+def test_a_pixel_bag_of_two_actors_is_refused_by_name(tmp_path):
+    frame = np.zeros((3, SIZE, SIZE), np.uint8)
+    with open(tmp_path / 'fleet.mcap', 'wb') as fh:
+        w = Ros2Writer(fh, chunk_size=4096)
+        env = w.register_msgdef('std_msgs/msg/String', message_definition('std_msgs/msg/String'))
+        w.write_message('/environment', env, {'data': json.dumps(SPEC.to_dict())}, 0, 0)
+        image = 'sensor_msgs/msg/Image'
+        img = w.register_msgdef(image, message_definition(image))
+        rec = w.register_msgdef(transition.TYPE, message_definition(transition.TYPE))
+        for i in range(4):
+            w.write_message('/image', img, {
+                'header': {'stamp': {'sec': 1, 'nanosec': i}, 'frame_id': 'camera'},
+                'height': SIZE, 'width': SIZE, 'encoding': 'rgb8', 'is_bigendian': 0,
+                'step': 3 * SIZE, 'data': frame.tobytes()}, 10 + i, 10 + i)
+            for actor in ('actor_0', 'actor_1') if i else ():  # both clocks start at 0
+                w.write_message('/transition', rec, {
+                    'header': {'stamp': {'sec': 1, 'nanosec': i}, 'frame_id': ''},
+                    'actor': actor, 'episode': 0, 'step': i - 1, 'observation': [],
+                    'action': [0.5], 'reward': 1.0, 'next_observation': [],
+                    'observation_frame': {'sec': 1, 'nanosec': i - 1},
+                    'next_observation_frame': {'sec': 1, 'nanosec': i},
+                    'terminated': False, 'truncated': False, 'reasoning_steps': 0},
+                    10 + i, 10 + i)
+        w.finish()
+    with pytest.raises(BagError, match="pixel records of two actors \\('actor_0', 'actor_1'\\)"):
+        read_transitions([tmp_path / 'fleet.mcap'])
+
+
 def test_a_restarted_bag_trainer_still_finds_the_frames_a_split_file_names(tmp_path):
     # rosbag2 splits mid-episode: the second file's first record names the first file's last frame
     rng = np.random.default_rng(3)

@@ -9,7 +9,7 @@ checked at exact instants.
 import numpy as np
 import pytest
 from sspg_ros.envs import make_env
-from sspg_ros.envs.loop import LEFT_AFTER_S, RESEND_S, SimLoop
+from sspg_ros.envs.loop import LEFT_AFTER_S, RESEND_S, SimLoop, START_GRACE_S
 from sspg_ros.envs.stepper import EnvStepper
 
 
@@ -48,7 +48,7 @@ def _loop(sim, **kw):
 
 
 def test_lockstep_handshake_stale_and_held_actions(sim):
-    loop, box = _loop(sim, timeout_s=1.0)
+    loop, box = _loop(sim, timeout_s=1.0, pacing=False)  # unpaced: no wait for a learner
     loop.lockstep_tick(0.0, ready=False, learner_present=True)
     assert not loop.started and box.observations == []
     loop.lockstep_tick(1.0, ready=True, learner_present=False)
@@ -70,7 +70,7 @@ def test_lockstep_handshake_stale_and_held_actions(sim):
 
 
 def test_the_episode_limit_ends_the_run_with_its_returns(sim):
-    loop, box = _loop(sim, episodes=2)
+    loop, box = _loop(sim, episodes=2, pacing=False)
     loop.lockstep_tick(0.0, ready=True, learner_present=False)
     now = 0.0
     while not box.finished:
@@ -128,6 +128,11 @@ def test_a_fleet_simulator_is_released_by_its_own_paid_tag_only(sim):
 
 
 def test_the_start_waits_for_the_first_report_of_a_learner_in_the_graph(sim):
+    alone, alone_box = _loop(sim, pacing=True)
+    alone.lockstep_tick(0.0, ready=True, learner_present=False)  # a moment for one to show
+    assert not alone.started
+    alone.lockstep_tick(START_GRACE_S, ready=True, learner_present=False)
+    assert alone.started and alone_box.observations == [(0, 0)]
     loop, box = _loop(sim, pacing=True, pacing_timeout_s=5.0)
     loop.lockstep_tick(0.0, ready=True, learner_present=True)  # seen, its record not yet here
     assert not loop.started and box.observations == []
@@ -173,7 +178,7 @@ def test_realtime_steps_with_the_newest_action_and_counts_late_ones(sim):
 def test_a_failing_simulator_step_abandons_the_episode_and_goes_on(sim, monkeypatch):
     from sspg_ros.envs.base import EnvError
 
-    loop, box = _loop(sim)
+    loop, box = _loop(sim, pacing=False)
     loop.lockstep_tick(0.0, ready=True, learner_present=False)
     loop.on_action((0, 0), [0.0], 2, 0.1)
     real_step = sim.env.step

@@ -281,6 +281,13 @@ def test_live_fleet_records_are_paid_per_actor_and_counted_by_actor(tmp_path):
     assert json.loads(values['actors']) == {'actor_0': 3, 'actor_1': 3}
     assert json.loads(values['n_hat_inputs']) == {'actor_0': 3, 'actor_1': 2}
     assert s.feed.learner.num_updates == 6 - 2 + 1  # one schedule for the fleet
+    named = json.loads(_env_record())
+    s.on_environment(json.dumps(dict(named, actor='actor_0', seed=3)))
+    s.on_environment(json.dumps(dict(named, actor='actor_1', seed=4)))
+    s.on_environment(json.dumps(dict(named, actor='actor_0', seed=3)))  # the same one again
+    assert node.lines('error') == []
+    s.on_environment(json.dumps(dict(named, actor='actor_0', seed=5)))
+    assert "simulators announce actor 'actor_0' with seeds 3 and 5" in node.lines('error')[-1]
 
 
 def test_live_keeps_at_most_the_early_limit(tmp_path, monkeypatch):

@@ -69,10 +69,14 @@ def test_a_closed_loop_runs_on_the_typed_messages(install, domain, probe, procs,
     actions = probe.subscribe(Action, 'action', rclpy.qos.QoSProfile(depth=1000))
     reasoning = probe.subscribe(Reasoning, '/policy_node/reasoning', STATS_QOS)
     ckpt = install / 'share' / 'sspg_ros' / 'checkpoints' / 'inverted_pendulum_sspg'
-    procs.append(Process(install, 'policy_node', {'max_steps': 4, 'checkpoint': str(ckpt)},
-                         domain, tmp_path))
     procs.append(Process(install, 'sim_bridge', {'env': TASK, 'max_episode_steps': 10,
                                                  'action_timeout_ms': 600000.0, 'seed': 1},
+                         domain, tmp_path))
+    # the simulator waits for a policy: started once the probe is on the graph with it, so the
+    # first episode is not over before the simulator has matched the probe's subscriptions
+    probe.wait_for(lambda: probe.node.count_publishers('/observation') >= 1, 120,
+                   "sim_bridge's observation publisher")
+    procs.append(Process(install, 'policy_node', {'max_steps': 4, 'checkpoint': str(ckpt)},
                          domain, tmp_path))
     node = probe.node
     obs_t, act_t, why_t = (f'sspg_interfaces/msg/{n}'

@@ -18,6 +18,8 @@ from __future__ import annotations
 from collections import deque
 from typing import Any
 
+from sspg_ros.errors import SspgError
+
 Tag = tuple[int, int]
 
 # the learner_progress record's fields (``sspg_interfaces/msg/LearnerProgress``) as a dict:
@@ -25,6 +27,10 @@ Tag = tuple[int, int]
 # transition (an actor with none paid yet is absent)
 PROGRESS_FIELDS = ('transitions', 'updates', 'earned', 'paid')
 PROGRESS_TYPE = 'sspg_interfaces/msg/LearnerProgress'
+
+
+class PacingError(SspgError, ValueError):
+    """A learner_progress record that cannot be read; the message says why."""
 
 
 class PaidTracker:
@@ -70,7 +76,15 @@ def to_message(fields: dict[str, Any], msg: Any) -> Any:
 
 
 def from_message(msg: Any) -> dict[str, Any]:
-    """Return the fields of a received LearnerProgress (by attribute), as ``record`` gives them."""
+    """
+    Return the fields of a received LearnerProgress (by attribute), as ``record`` gives them.
+
+    Raises PacingError when its three paid arrays are not of one length.
+    """
+    sizes = (len(msg.paid_actors), len(msg.paid_episodes), len(msg.paid_steps))
+    if len(set(sizes)) != 1:
+        raise PacingError('learner_progress with paid_actors, paid_episodes and paid_steps of '
+                          f'{sizes[0]}, {sizes[1]} and {sizes[2]} entries; ignored')
     paid = {str(a): (int(e), int(s))
             for a, e, s in zip(msg.paid_actors, msg.paid_episodes, msg.paid_steps)}
     return {'transitions': int(msg.transitions), 'updates': int(msg.updates),

@@ -134,6 +134,7 @@ class TrainerSession:
         # reasoning_steps moved the learner's N̂ (a fleet's every actor feeds the one N̂)
         self.actors: dict[str, int] = {}
         self.n_hat_inputs: dict[str, int] = {}
+        self.sim_seeds: dict[str, Any] = {}  # actor -> the seed its environment record names
         self.live_spec: EnvSpec | None = None
         self.early: list[Any] = []
         self._said: dict[str, float] = {}
@@ -212,6 +213,13 @@ class TrainerSession:
         except SspgError as e:
             self.log.error(f'{e}; ignored')
             return
+        actor, seed = str(record.get('actor', '')), record.get('seed')
+        if self.sim_seeds.setdefault(actor, seed) != seed:  # a restart with a new seed, or two
+            self.log.error(
+                f"topic 'environment': simulators announce actor {actor!r} with seeds "
+                f'{self.sim_seeds[actor]} and {seed}: two simulators of one name mix their '
+                "records and pacing; give each its own namespace or 'actor' parameter")
+            self.sim_seeds[actor] = seed
         if self.live_spec is not None and spec != self.live_spec:  # the first names the task
             if self.due('second', 5.0):
                 self.log.error(

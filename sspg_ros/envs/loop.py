@@ -35,6 +35,7 @@ from sspg_ros.errors import SspgError
 # this long (a learner that stopped reporting but is still there: pacing_timeout_s)
 LEFT_AFTER_S = 2.0
 RESEND_S = 0.25  # lockstep: re-send the first observation until an action comes
+START_GRACE_S = 0.5  # paced lockstep: how long the start waits for a learner to show itself
 
 
 class Outbox(Protocol):
@@ -184,17 +185,22 @@ class SimLoop:
 
     def await_first_report(self, now: float, learner_present: bool) -> bool:
         """
-        Tell whether the start waits for the first report of a learner seen in the graph.
+        Tell whether the start waits for a learner: its first report, or a moment to show one.
 
-        A learner announces itself with a latched record, but the graph can show its publisher
-        before the record arrives; starting then would run unpaced steps it never paid for.
-        It waits at most ``pacing_timeout_s``, then starts without it.
+        A learner announces itself with a latched record, but DDS discovers each endpoint on
+        its own: the graph can show the policy before the learner's publisher, and that
+        publisher before its record arrives. Starting then would take steps nobody paid for. So
+        the start waits ``START_GRACE_S`` for a learner to appear and, once one is seen, for its
+        first record, at most ``pacing_timeout_s``; then it starts without it.
         """
-        if not (self.pacing and learner_present and not self.learner):
+        if not self.pacing or self.learner:
             return False
         if self.first_report_since is None:
             self.first_report_since = now
-        if now - self.first_report_since <= self.pacing_timeout_s:
+        waited = now - self.first_report_since
+        if not learner_present:
+            return waited < START_GRACE_S
+        if waited <= self.pacing_timeout_s:
             return True
         self.out.warn('learner', "a publisher on 'learner_progress' sent no record for "
                                  f'{self.pacing_timeout_s:.1f} s; starting unpaced until one does')

@@ -112,7 +112,6 @@ class SimBridge(Node):
         period = sim.env.control_period or 0.01
         self.graph = GraphWatch(self)
         self.topics = make_topics(self, self.graph, p, sim)  # robot: also joint_states...
-        self.topics.actor = p.actor or self.get_namespace().strip('/')
         self.loop = SimLoop(
             sim, self.topics, mode=p.mode, period_s=period, episodes=p.episodes,
             pixels=p.observation == 'pixels', timeout_s=p.action_timeout_ms * 1e-3,
@@ -183,7 +182,10 @@ class SimBridge(Node):
     @_locked
     def on_progress(self, msg: LearnerProgress) -> None:
         """Drop what the learner has paid for; release a held observation."""
-        self.loop.on_progress(pacing.from_message(msg), time.perf_counter())
+        try:
+            self.loop.on_progress(pacing.from_message(msg), time.perf_counter())
+        except ValueError as e:  # a foreign publisher's malformed record (PacingError): go on
+            self.topics.warn('progress', f"topic 'learner_progress': {e}")
 
     @_locked
     def lockstep_tick(self) -> None:

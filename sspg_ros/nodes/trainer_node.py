@@ -15,6 +15,8 @@ holds the parameters, topics, timers and logging.
 
 from __future__ import annotations
 
+from typing import Any
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import rclpy
 from rclpy.duration import Duration
@@ -118,7 +120,7 @@ class TrainerNode(Node):
         """Publish a checkpoint path on the latched ``checkpoint`` topic."""
         self.pub.publish(String(data=path))
 
-    def progress(self, record: dict[str, int]) -> None:
+    def progress(self, record: dict[str, Any]) -> None:
         """Publish the latched learner_progress record."""
         msg = pacing.to_message(record, LearnerProgress())
         msg.header.stamp = self.get_clock().now().to_msg()

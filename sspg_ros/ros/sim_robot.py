@@ -32,7 +32,7 @@ from sspg_ros.errors import UsageError
 from sspg_ros.ros import compat
 from sspg_ros.ros.graph import GraphWatch
 from sspg_ros.ros.params import Param
-from sspg_ros.ros.qos import CONTROL_QOS, qos_profile, quiet_publisher as quiet
+from sspg_ros.ros.qos import CLOCK_QOS, CONTROL_QOS, qos_profile, quiet_publisher as quiet
 from sspg_ros.ros.robot_msgs import imu_msg, joint_state_msg, odometry_msg
 from sspg_ros.ros.sim_topics import ARRAY, SimTopics
 from std_msgs.msg import Float64MultiArray
@@ -60,7 +60,7 @@ def robot_params(node: Node, p: SimpleNamespace) -> SimpleNamespace:
     if p.interface == 'vector':
         if p.clock != 'wall' or p.real_time_factor != 1.0:
             raise UsageError('parameters clock and real_time_factor apply to interface:=robot '
-                             '(the vector interface always publishes simulated time on /clock)')
+                             "(the vector interface always publishes simulated time on 'clock')")
         return p
     if 'mode' in given and p.mode != 'realtime':
         raise UsageError(f'interface:=robot steps in real time: mode:={p.mode} cannot go with '
@@ -83,10 +83,13 @@ def wall_period(p: SimpleNamespace, period: float) -> float:
 
 
 def make_topics(node: Node, graph: GraphWatch, p: SimpleNamespace, sim: EnvStepper) -> SimTopics:
-    """Return sim_bridge's Outbox for its ``interface``."""
+    """Return sim_bridge's Outbox for its ``interface``, named ``actor`` or by its namespace."""
     if p.interface == 'robot':
-        return RobotTopics(node, graph, sim, p.clock, p.real_time_factor)
-    return SimTopics(node, graph, p.observation == 'pixels', p.camera_frame)
+        topics = RobotTopics(node, graph, sim, p.clock, p.real_time_factor)
+    else:
+        topics = SimTopics(node, graph, p.observation == 'pixels', p.camera_frame)
+    topics.actor = p.actor or node.get_namespace().strip('/')
+    return topics
 
 
 def robot_info(topics: SimTopics) -> dict[str, Any]:
@@ -110,10 +113,10 @@ class RobotTopics(SimTopics):
         self.view = RobotView(sim.env)
         self.sim_clock, self.last_clock = clock == 'sim', -1
         # /clock goes out with the state it is the time of (sim), or not at all (wall: the node's
-        # clock is the time, as on a robot)
-        self.clock_out = self.clock_pub if self.sim_clock else None
-        if not self.sim_clock:
-            node.destroy_publisher(self.clock_pub)
+        # clock is the time, as on a robot); absolute, as a simulated robot's (Gazebo's) is, so
+        # a namespaced robot's use_sim_time controllers find it (a fleet's vector sims: 'clock')
+        node.destroy_publisher(self.clock_pub)
+        self.clock_out = quiet(node, Clock, '/clock', CLOCK_QOS) if self.sim_clock else None
         self.clock_pub = _Nowhere()
         v = self.view
         self.joint_pub = quiet(node, JointState, 'joint_states', STATE_QOS)

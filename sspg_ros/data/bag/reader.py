@@ -468,6 +468,12 @@ def iter_file(
                                     f'{bag.path}: record at {msg.log_time}: {e}'
                                 )
                         continue
+                    if bag.pixels and len(prev) == 1 and t.actor not in prev:
+                        raise BagError(
+                            f'{bag.path}: pixel records of two actors ({next(iter(prev))!r}, '
+                            f'{t.actor!r}): frames are matched by stamp, and every simulator '
+                            'starts its clock at 0; record and learn a pixel task one actor per '
+                            'bag')
                     before = prev.get(t.actor)
                     if before is not None:
                         ep, st, _ = before
