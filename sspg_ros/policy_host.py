@@ -147,6 +147,10 @@ class PolicyHost:
         self.memory_generation = 0
         self.pixels: PixelObservations | None = None  # a pixel policy's frame pairing and stack
         self.last_tag: tuple[int, int] | None = None
+        # the last answer (tag, observation, action, k): a simulator re-sends its first
+        # observation until an action comes, and a re-sent one gets the same answer, not a new
+        # decision that would move the memory and N̂ for an action never applied
+        self.answered: tuple[Tag, np.ndarray, np.ndarray, int] | None = None
         self.load_requests = self.loaded_request = 0  # the newest load request wins
         self.environment: dict | None = None  # the simulator's task record, once it comes
         self.pairing: str | None = None  # why the policy cannot drive the simulator, if so
@@ -310,7 +314,8 @@ class PolicyHost:
         Choose the action for one observation; ``emit(action, reasoning_steps)`` it if finite.
 
         ``tag`` is the observation's (episode, step), or None (robot mode): a tag not after the
-        last one is counted stale. ``reasoning_steps`` is the
+        last one is counted stale, and the same observation again (a simulator re-sending its
+        first) gets the last answer again, undecided. ``reasoning_steps`` is the
         step count of an exploration decision that updated N̂, 0 otherwise; ``t0`` is the
         observation's arrival (``perf_counter``), which the deadline and the latency count
         from. Return the decision's record, or None when nothing was emitted.
@@ -319,18 +324,26 @@ class PolicyHost:
             actor, budget, generation = self.actor, self.budget, self.memory_generation
             if actor is None:
                 return None
+            again = None
             if tag is not None and self.last_tag is not None and tag <= self.last_tag:
                 self.stats.stale += 1
-            self.last_tag = tag if tag is not None else self.last_tag
-            if self.warmup_left > 0 and self.mode == 'explore':
-                self.warmup_left -= 1
-                if self.warmup is None:  # a fresh one: the CLI's warm-up draws, in order
-                    self.warmup = warmup_generator(actor.cfg)
-                action = actor.random_action(self.warmup)
-                info = ActInfo(0, float('nan'), 'random')
-            else:
-                action, info = actor.act(obs, self.mode, **budget.act_kwargs(t0))
-            n_hat = actor.steps.mean
+                last = self.answered
+                if last is not None and last[0] == tag and np.array_equal(last[1], obs):
+                    again = last
+            if again is None:
+                self.last_tag = tag if tag is not None else self.last_tag
+                if self.warmup_left > 0 and self.mode == 'explore':
+                    self.warmup_left -= 1
+                    if self.warmup is None:  # a fresh one: the CLI's warm-up draws, in order
+                        self.warmup = warmup_generator(actor.cfg)
+                    action = actor.random_action(self.warmup)
+                    info = ActInfo(0, float('nan'), 'random')
+                else:
+                    action, info = actor.act(obs, self.mode, **budget.act_kwargs(t0))
+                n_hat = actor.steps.mean
+        if again is not None:  # a re-sent observation: the same answer again, no new decision
+            emit(again[2], again[3])
+            return None
         if info.redrawn:
             with self.lock:
                 self.memory_generation += 1
@@ -345,6 +358,9 @@ class PolicyHost:
         # the step count rides on the Action to sim_bridge and into the recorded transition, so
         # a learner elsewhere updates N̂ as this node did (spec §5.2)
         k = info.steps if info.counted else 0
+        if tag is not None:
+            with self.lock:
+                self.answered = (tag, np.array(obs, copy=True), action, k)
         emit(action, k)
         latency = time.perf_counter() - t0
         self.stats.add(latency, info.steps)

@@ -67,13 +67,14 @@ def test_two_actors_feed_one_learner(install, domain, probe, procs, tmp_path):
     probe.wait_for(lambda: probe.node.count_subscribers('/transition') >= 3, 120,
                    'the trainer and the recorder')
     checkpoint = str(share / 'checkpoints' / 'inverted_pendulum_sspg')
+    # each simulator waits for the recorder, the trainer and the probe on '/transition'
     for i, actor in enumerate(ACTORS):
         procs.append(Process(install, 'policy_node',
                              {'mode': 'explore', 'checkpoint': checkpoint, 'random_steps': 100},
                              domain, tmp_path, extra=fleet.ros_args('policy', i, N),
                              log_name=f'{actor}_policy_node'))
         procs.append(Process(install, 'sim_bridge',
-                             {'env': TASK, 'seed': 3 + i, 'wait_for_subscribers': 2},
+                             {'env': TASK, 'seed': 3 + i, 'wait_for_subscribers': 3},
                              domain, tmp_path, extra=fleet.ros_args('sim', i, N),
                              log_name=f'{actor}_sim_bridge'))
     target = starts + 500

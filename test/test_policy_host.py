@@ -116,6 +116,12 @@ def test_explore_decisions_carry_their_step_count_and_move_n_hat(ckpts):
         assert np.array_equal(action, want) and k == info.steps == record.reasoning_steps > 0
     assert host.actor.steps.mean == ref.steps.mean != load_actor(ckpts['a'])[0].steps.mean
     assert host.stats.stale == 3  # the same tag again: resent observations
+    # a re-sent observation (the same tag and values): the same answer, no decision moves N̂
+    mean, memory = host.actor.steps.mean, host.actor.memory['explore'].clone()
+    (again, k_again), record = _act(host, OBS[3], (0, 1))
+    assert record is None and host.stats.stale == 4 and host.actor.steps.mean == mean
+    assert np.array_equal(again, action) and k_again == k
+    assert torch.equal(host.actor.memory['explore'], memory)
 
 
 @pytest.mark.parametrize('mode', ['eval', 'explore'])

@@ -108,6 +108,11 @@ def test_a_closed_loop_runs_on_the_typed_messages(install, domain, probe, procs,
     # observations: the task's 4 values, stamped with the sim time of their step (the first
     # episode's step k at k control periods; a reliable reader may still miss some of them)
     period_ns = round(make_env(TASK).control_period * 1e9)
+    # the loop runs on: the actions and reasoning first, then every observation they answer
+    acts, why = list(actions), list(reasoning)
+    answered = {(m.episode, m.step) for m in acts + why}
+    probe.wait_for(lambda: answered <= {(o.episode, o.step) for o in list(observations)}, 30,
+                   'the observations the actions and reasoning records answer')
     by_tag = {}
     for o in list(observations):
         assert len(o.observation) == 4 and all(math.isfinite(v) for v in o.observation)
@@ -116,13 +121,13 @@ def test_a_closed_loop_runs_on_the_typed_messages(install, domain, probe, procs,
     assert len(first) >= 2 and first[0][0] == 0, first
     assert all(t.sec * 1_000_000_000 + t.nanosec == s * period_ns for s, t in first), first
     # actions: each echoes an observation sent, with its stamp; an eval policy moves no N̂
-    for a in list(actions):
+    for a in acts:
         o = by_tag.get((a.episode, a.step))
         assert o is not None, (a.episode, a.step)
         assert a.header.stamp == o.header.stamp and a.reasoning_steps == 0
         assert len(a.action) == 1 and -3.0 <= a.action[0] <= 3.0
     # reasoning: one record per decision, of the observation decided on
-    for r in list(reasoning):
+    for r in why:
         assert (r.episode, r.step) in by_tag and 2 <= r.steps <= 4 and r.stop in STOPS
         assert r.latency_ms > 0 and math.isfinite(r.n_hat) and r.memory_generation == 1
         assert math.isnan(r.psrf) or r.psrf > 0.0
