@@ -136,8 +136,10 @@ def test_recorded_bag_equals_what_sim_bridge_published(install, domain, probe, p
             for _, ch, _, m in reader.iter_decoded_messages(topics=['/transition']):
                 decoded.append(transition.from_message(m))
     assert len(decoded) == len(expected) and all(_same(a, b) for a, b in zip(decoded, expected))
-    # 4. the player republishes the recorded observations to a live policy_node; as fast as
-    # possible, so this one queues its observations instead of keeping only the latest
+    # 4. the player republishes the recorded observations to a live policy_node, at the pace
+    # they were recorded (the lockstep loop's, which a policy keeps up with); this one queues its
+    # observations instead of keeping only the latest. As fast as possible, a loaded CI machine
+    # let the player's keep-last-1000 writer overwrite observations the policy had not acked
     procs[0].stop()
     actions = probe.subscribe(Action, 'action', rclpy.qos.QoSProfile(depth=5000))
     procs.append(Process(
@@ -161,7 +163,7 @@ def test_recorded_bag_equals_what_sim_bridge_published(install, domain, probe, p
     tags = [(o.episode, o.step) for o in observations]
     assert len(tags) >= len(expected)
     player = Process(
-        install, 'player', {'bag': str(bag), 'topics': '["/observation"]', 'rate': 0.0},
+        install, 'player', {'bag': str(bag), 'topics': '["/observation"]', 'rate': 1.0},
         domain, tmp_path,
     )
     procs.append(player)
