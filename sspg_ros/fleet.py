@@ -14,6 +14,8 @@ apart. docs/nodes.md, "A fleet of actors".
 
 from __future__ import annotations
 
+from sspg_ros.errors import UsageError
+
 SIM_SHARED = ('transition', 'episode', 'environment', 'learner_progress')
 POLICY_SHARED = ('checkpoint', 'environment')
 
@@ -21,7 +23,7 @@ POLICY_SHARED = ('checkpoint', 'environment')
 def namespace(i: int, n: int) -> str:
     """Return actor ``i``'s namespace in a fleet of ``n`` ('' for a single actor)."""
     if not 0 <= i < n:
-        raise ValueError(f'actor {i} of a fleet of {n}')
+        raise UsageError(f'actor {i} of a fleet of {n}: actors are numbered 0 to {n - 1}')
     return f'actor_{i}' if n > 1 else ''
 
 

@@ -358,9 +358,8 @@ class PolicyHost:
         # the step count rides on the Action to sim_bridge and into the recorded transition, so
         # a learner elsewhere updates N̂ as this node did (spec §5.2)
         k = info.steps if info.counted else 0
-        if tag is not None:
-            with self.lock:
-                self.answered = (tag, np.array(obs, copy=True), action, k)
+        if tag is not None:  # one reference, replaced whole: read under the lock in decide
+            self.answered = (tag, np.array(obs, copy=True), action, k)
         emit(action, k)
         latency = time.perf_counter() - t0
         self.stats.add(latency, info.steps)

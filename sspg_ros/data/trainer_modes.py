@@ -14,6 +14,7 @@ the shutdown), so every decision is unit-tested without DDS (``test/test_trainer
 
 from __future__ import annotations
 
+from collections import Counter
 import enum
 import json
 import math
@@ -132,8 +133,8 @@ class TrainerSession:
         self.rejected_live = 0
         # live, per actor ('' for a single simulator): records received, and those whose
         # reasoning_steps moved the learner's N̂ (a fleet's every actor feeds the one N̂)
-        self.actors: dict[str, int] = {}
-        self.n_hat_inputs: dict[str, int] = {}
+        self.actors: Counter[str] = Counter()
+        self.n_hat_inputs: Counter[str] = Counter()
         self.sim_seeds: dict[str, Any] = {}  # actor -> the seed its environment record names
         self.live_spec: EnvSpec | None = None
         self.early: list[Any] = []
@@ -248,7 +249,7 @@ class TrainerSession:
             return
         # typed: readable even if the rest is not
         actor, tag = str(record.actor), (int(record.episode), int(record.step))
-        self.actors[actor] = self.actors.get(actor, 0) + 1
+        self.actors[actor] += 1
         try:
             t = transition.from_message(record)
         except SspgError as e:  # refused, but paid for: nothing waits on it
@@ -264,7 +265,7 @@ class TrainerSession:
                     self.log.error(str(e))
             else:
                 if t.reasoning_steps and self.feed.cfg.reasoning.fixed_steps is None:
-                    self.n_hat_inputs[actor] = self.n_hat_inputs.get(actor, 0) + 1
+                    self.n_hat_inputs[actor] += 1
         lr = self.feed.learner
         if lr is None:
             self.paid.received(tag, 0, actor)

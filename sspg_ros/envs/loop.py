@@ -27,7 +27,7 @@ import time
 from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
-from sspg_ros.data.pacing import Tag, UnpaidWindow
+from sspg_ros.data.pacing import from_message, PacingError, Tag, UnpaidWindow
 from sspg_ros.envs.stepper import EnvStepper, StepOutcome
 from sspg_ros.errors import SspgError
 
@@ -79,7 +79,7 @@ class SimLoop:
         self.learner: dict[str, Any] = {}  # the newest learner_progress record
         self.held_since: float | None = None  # the next observation waits for the learner
         self.no_learner_since: float | None = None  # since when the graph shows no learner
-        self.first_report_since: float | None = None  # a learner is seen, its record not yet
+        self.start_wait_since: float | None = None  # ready, the start waiting for a learner
         self.learner_wait_s = 0.0
         self.started = False
         self.connected = False  # an action has arrived (lockstep start-up handshake)
@@ -174,6 +174,15 @@ class SimLoop:
 
     # ----- pacing -----
 
+    def take_progress(self, msg: Any, now: float) -> None:
+        """Take a received LearnerProgress (by attribute); warn of a malformed one, ignore it."""
+        try:
+            fields = from_message(msg)
+        except PacingError as e:  # a foreign publisher's: the loop goes on
+            self.out.warn('progress', f"topic 'learner_progress': {e}")
+            return
+        self.on_progress(fields, now)
+
     def on_progress(self, fields: dict[str, Any], now: float) -> None:
         """Take a learner_progress record: drop what is paid for; release a held observation."""
         self.learner = fields
@@ -195,9 +204,9 @@ class SimLoop:
         """
         if not self.pacing or self.learner:
             return False
-        if self.first_report_since is None:
-            self.first_report_since = now
-        waited = now - self.first_report_since
+        if self.start_wait_since is None:
+            self.start_wait_since = now
+        waited = now - self.start_wait_since
         if not learner_present:
             return waited < START_GRACE_S
         if waited <= self.pacing_timeout_s:

@@ -182,10 +182,7 @@ class SimBridge(Node):
     @_locked
     def on_progress(self, msg: LearnerProgress) -> None:
         """Drop what the learner has paid for; release a held observation."""
-        try:
-            self.loop.on_progress(pacing.from_message(msg), time.perf_counter())
-        except ValueError as e:  # a foreign publisher's malformed record (PacingError): go on
-            self.topics.warn('progress', f"topic 'learner_progress': {e}")
+        self.loop.take_progress(msg, time.perf_counter())
 
     @_locked
     def lockstep_tick(self) -> None:

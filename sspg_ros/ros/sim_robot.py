@@ -32,7 +32,7 @@ from sspg_ros.errors import UsageError
 from sspg_ros.ros import compat
 from sspg_ros.ros.graph import GraphWatch
 from sspg_ros.ros.params import Param
-from sspg_ros.ros.qos import CLOCK_QOS, CONTROL_QOS, qos_profile, quiet_publisher as quiet
+from sspg_ros.ros.qos import CONTROL_QOS, qos_profile, quiet_publisher as quiet
 from sspg_ros.ros.robot_msgs import imu_msg, joint_state_msg, odometry_msg
 from sspg_ros.ros.sim_topics import ARRAY, SimTopics
 from std_msgs.msg import Float64MultiArray
@@ -107,16 +107,20 @@ class _Nowhere:
 class RobotTopics(SimTopics):
     """sim_bridge's publishers, command subscription and reset service as a robot (Outbox)."""
 
+    # absolute, as a simulated robot's (Gazebo's) is: a namespaced robot's use_sim_time
+    # controllers find it
+    CLOCK_TOPIC = '/clock'
+
     def __init__(self, node: Node, graph: GraphWatch, sim: EnvStepper, clock: str,
                  real_time_factor: float) -> None:
         super().__init__(node, graph, False, '')
         self.view = RobotView(sim.env)
         self.sim_clock, self.last_clock = clock == 'sim', -1
         # /clock goes out with the state it is the time of (sim), or not at all (wall: the node's
-        # clock is the time, as on a robot); absolute, as a simulated robot's (Gazebo's) is, so
-        # a namespaced robot's use_sim_time controllers find it (a fleet's vector sims: 'clock')
-        node.destroy_publisher(self.clock_pub)
-        self.clock_out = quiet(node, Clock, '/clock', CLOCK_QOS) if self.sim_clock else None
+        # clock is the time, as on a robot)
+        self.clock_out = self.clock_pub if self.sim_clock else None
+        if not self.sim_clock:
+            node.destroy_publisher(self.clock_pub)
         self.clock_pub = _Nowhere()
         v = self.view
         self.joint_pub = quiet(node, JointState, 'joint_states', STATE_QOS)

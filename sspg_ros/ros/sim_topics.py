@@ -40,6 +40,9 @@ ARRAY = 'std_msgs/msg/Float64MultiArray'
 class SimTopics:
     """sim_bridge's publishers; implements ``Outbox``."""
 
+    # relative: /clock at the root; a fleet's simulators each keep their own time
+    CLOCK_TOPIC = 'clock'
+
     def __init__(self, node: Node, graph: GraphWatch, pixels: bool, camera_frame: str) -> None:
         self.node, self.pixels, self.camera_frame = node, pixels, camera_frame
         self.actor = ''  # a fleet's name of this simulator (sim_bridge's 'actor')
@@ -61,8 +64,7 @@ class SimTopics:
         self.truncated_pub = quiet(node, Bool, 'truncated', EVENT_QOS)
         self.return_pub = quiet(node, Float64, 'episode_return', EVENT_QOS)
         self.length_pub = quiet(node, Int32, 'episode_length', EVENT_QOS)
-        # relative: /clock at the root; a fleet's simulators each keep their own time
-        self.clock_pub = quiet(node, Clock, 'clock', CLOCK_QOS)
+        self.clock_pub = quiet(node, Clock, self.CLOCK_TOPIC, CLOCK_QOS)
         self.diag_pub = quiet(node, DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         # the task's identity for recorders and trainers (bags from different tasks never mix)
         self.env_pub = quiet(node, String, 'environment', LATCHED_QOS)
