@@ -22,6 +22,7 @@ from lifecycle_msgs.srv import ChangeState, GetState
 import numpy as np
 import pytest
 from rcl_interfaces.msg import Log
+from rclpy.duration import Duration
 import rclpy.qos
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
@@ -141,7 +142,10 @@ def test_lifecycle_watchdog_and_estop_over_dds(install, domain, probe, procs, tm
     probe.wait_for(lambda: len(commands) > n + 30, 30, 'commands under the e-stop')
     assert all(np.allclose(c.data, 0.0) for c in list(commands)[n + 1:])
     estop_pub = probe.node.create_publisher(Bool, '/policy_node/estop', 10)
+    # delivered before the resets below (a late one would latch the e-stop again)
+    probe.wait_for(lambda: estop_pub.get_subscription_count() >= 1, 30, "the node's e-stop topic")
     estop_pub.publish(Bool(data=True))  # already latched: no change
+    assert estop_pub.wait_for_all_acked(Duration(seconds=10))
     assert probe.call(Trigger, '/policy_node/estop_reset', Trigger.Request()).success
     assert not probe.call(Trigger, '/policy_node/estop_reset', Trigger.Request()).success
     n = len(commands)
